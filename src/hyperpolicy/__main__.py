@@ -1,0 +1,5 @@
+import sys
+
+from hyperpolicy.cli import main
+
+sys.exit(main())

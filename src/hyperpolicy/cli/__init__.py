@@ -1,0 +1,49 @@
+"""The ``hyperpolicy`` command line.
+
+Each command group lives in its own module that exposes ``register(subparsers)``; this file only
+collects them. A command handler receives the parsed ``argparse.Namespace`` and returns an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Modules under hyperpolicy.cli that add subcommands, in the order shown by --help.
+COMMAND_MODULES = ("quickstart", "robots", "demos", "bench")
+
+
+class CLIError(Exception):
+    """A user-facing error: printed without a traceback, exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hyperpolicy",
+        description="Generalist robot policies with hypernetworks.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        module = importlib.import_module(f"hyperpolicy.cli.{name}")
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CLIError as e:
+        print(f"hyperpolicy {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except (ValueError, FileNotFoundError, OSError) as e:
+        # Library errors (MorphologyError, DatasetError, ...) derive from ValueError and carry
+        # the file and field in their message.
+        print(f"hyperpolicy {args.command}: error: {type(e).__name__}: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

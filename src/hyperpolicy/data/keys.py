@@ -1,0 +1,47 @@
+"""Batch and dataset keys shared by datasets, environments and policies.
+
+The names follow LeRobot's conventions so a dataset written here reads like any LeRobot v3.0 dataset.
+Import the constants instead of spelling the strings: a typo then fails at import time, not silently
+at the first batch.
+"""
+
+from __future__ import annotations
+
+# Per-frame features (columns of the data parquet files and keys of a batch).
+OBS_STATE = "observation.state"  # (B, S) proprioception: end-effector position + gripper
+OBS_ENV_STATE = "observation.environment_state"  # (B, E) full simulator observation (Meta-World 39-D)
+OBS_JOINT_STATE = "observation.joint_state"  # (B, J) joint positions (imported LIBERO/robomimic data)
+OBS_IMAGES = "observation.images"  # prefix: observation.images.<camera>, (B, C, H, W) float in [0, 1]
+ACTION = "action"  # (B, K, A) action chunk of length K in a batch; (A,) per frame on disk
+REWARD = "next.reward"
+DONE = "next.done"
+SUCCESS = "next.success"
+
+# Bookkeeping columns every LeRobot v3.0 frame carries.
+TIMESTAMP = "timestamp"
+FRAME_INDEX = "frame_index"
+EPISODE_INDEX = "episode_index"
+INDEX = "index"
+TASK_INDEX = "task_index"
+BOOKKEEPING_KEYS = (TIMESTAMP, FRAME_INDEX, EPISODE_INDEX, INDEX, TASK_INDEX)
+
+# Keys that exist only in batches.
+TASK = "task"  # str: the canonical instruction of the frame's task
+INSTRUCTION = "instruction"  # str: the task or, when training asks for it, a random paraphrase
+ACTION_IS_PAD = "action_is_pad"  # (B, K) bool, True where the chunk ran past the episode end
+CONTEXT_PREFIX = "context."  # context.observation.images.<camera>: the episode's first frame
+
+
+def image_key(camera: str) -> str:
+    """``observation.images.<camera>``."""
+    return f"{OBS_IMAGES}.{camera}"
+
+
+def context_key(key: str) -> str:
+    """Key of the episode's first frame of feature ``key`` (HyperVLA context), e.g.
+    ``context.observation.images.corner``."""
+    return CONTEXT_PREFIX + key
+
+
+def is_image_key(key: str) -> bool:
+    return key.startswith(OBS_IMAGES + ".")

@@ -1,0 +1,47 @@
+"""Offscreen OpenGL selection for MuJoCo rendering.
+
+MuJoCo picks its GL backend from ``MUJOCO_GL`` when ``mujoco`` is first imported with rendering, so
+call :func:`ensure_gl_backend` before creating a ``mujoco.Renderer``. When the variable is unset we
+probe EGL first (fast, headless), then OSMesa (software). Without either, rendering raises
+:class:`RenderUnavailable` with the reason.
+"""
+
+from __future__ import annotations
+
+import ctypes.util
+import os
+
+
+class RenderUnavailable(RuntimeError):
+    """No offscreen OpenGL backend could be found."""
+
+
+def _has_lib(name: str) -> bool:
+    return ctypes.util.find_library(name) is not None
+
+
+def ensure_gl_backend() -> str:
+    """Set ``MUJOCO_GL`` (and ``PYOPENGL_PLATFORM``) if unset; return the backend in use."""
+    backend = os.environ.get("MUJOCO_GL")
+    if not backend:
+        if _has_lib("EGL"):
+            backend = "egl"
+        elif _has_lib("OSMesa"):
+            backend = "osmesa"
+        else:
+            raise RenderUnavailable(
+                "no offscreen OpenGL backend: install libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 "
+                "(EGL) or libosmesa6 (OSMesa), or set MUJOCO_GL"
+            )
+        os.environ["MUJOCO_GL"] = backend
+    os.environ.setdefault("PYOPENGL_PLATFORM", backend if backend in ("egl", "osmesa") else "")
+    return backend
+
+
+def fast_render_settings(model) -> None:
+    """Turn off shadows, MSAA and reflections on a compiled ``mujoco.MjModel`` (1-2 ms per frame
+    instead of 20-70 ms on llvmpipe)."""
+    model.vis.quality.shadowsize = 0
+    model.vis.quality.offsamples = 0
+    model.mat_reflectance[:] = 0.0
+    model.light_castshadow[:] = 0
