@@ -270,7 +270,7 @@ def _fmt(values) -> str:
 
 
 _TEMPLATE_DEFAULTS = {
-    "joint": {"damping": "1", "stiffness": "1", "armature": "1", "limited": "true"},
+    "joint": {"damping": "1", "stiffness": "1", "armature": "1", "limited": "true", "solimplimit": "0 0.99 0.01"},
     "geom": {"condim": "3", "friction": "0.7 0.1 0.1", "material": "self"},
     "motor": {"ctrlrange": "-1 1", "ctrllimited": "true"},
 }
