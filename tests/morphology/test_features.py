@@ -69,8 +69,8 @@ def test_qpos_is_normalised_by_range(unimal_files):
     model, data = _sim(morph)
     fe = FeatureExtractor(morph, model)
     for where, expected in (("lo", -1.0), ("hi", 1.0)):
-        for i, limb in enumerate(morph.limbs):
-            for k, j in enumerate(limb.joints):
+        for limb in morph.limbs:
+            for j in limb.joints:
                 jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j.name)
                 data.qpos[model.jnt_qposadr[jid]] = j.range[0] if where == "lo" else j.range[1]
         mujoco.mj_forward(model, data)
