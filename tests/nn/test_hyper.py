@@ -1,0 +1,81 @@
+"""Exact-math tests of the shared hypernetwork building blocks."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from torch import nn
+
+from hyperpolicy.nn import HyperHead, ParamSpec, TargetMLP, batched_linear
+from hyperpolicy.nn.flops import count_params, measured_flops, mlp_flops
+
+
+def test_bias_hyperinit_generates_one_shared_network():
+    torch.manual_seed(0)
+    target = TargetMLP([5, 8, 3])
+    head = HyperHead(16, target.param_shapes, bias_hyperinit=True)
+    params = head(torch.randn(4, 16))
+    for name, p in params.items():
+        assert p.shape == (4, *target.param_shapes[name].shape)
+        assert torch.equal(p[0].expand_as(p), p), f"{name} differs across contexts at init"
+    # biases of the heads follow the target layer's init: U(-1/sqrt(fan_in), 1/sqrt(fan_in))
+    w0 = params["l0.weight"][0]
+    assert w0.abs().max() <= 1 / math.sqrt(5) and w0.std() > 0.1 / math.sqrt(5)
+
+
+def test_generated_mlp_equals_plain_linear_layers():
+    torch.manual_seed(1)
+    target = TargetMLP([6, 10, 4])
+    ref = nn.Sequential(nn.Linear(6, 10), nn.ReLU(), nn.Linear(10, 4))
+    params = {"l0.weight": ref[0].weight[None], "l0.bias": ref[0].bias[None],
+              "l1.weight": ref[2].weight[None], "l1.bias": ref[2].bias[None]}
+    x = torch.randn(1, 7, 6)
+    torch.testing.assert_close(target(x, params), ref(x), rtol=0, atol=1e-6)
+
+
+def test_head_is_linear_in_normalised_context():
+    torch.manual_seed(2)
+    head = HyperHead(9, {"w": (2, 3)}, bias_hyperinit=False, normalize_context=True)
+    c = torch.randn(3, 9)
+    lin = head.heads["w"]
+    expected = (c / 3.0) @ lin.weight.T + lin.bias
+    torch.testing.assert_close(head(c)["w"], expected.reshape(3, 2, 3))
+
+
+def test_chunked_heads_share_weights_across_chunks():
+    head = HyperHead(8, {"a.weight": (4, 2)}, chunks=5, index_dim=3, bias_hyperinit=False)
+    out = head(torch.randn(2, 8))["a.weight"]
+    assert out.shape == (2, 5, 4, 2)
+    assert count_params(head) == 5 * 3 + (8 + 3 + 1) * 8  # index embedding + one shared head
+    assert head.num_generated == 5 * 8
+
+
+def test_batched_linear_per_sample_weights():
+    x = torch.randn(3, 2, 4)
+    w = torch.randn(3, 5, 4)
+    b = torch.randn(3, 5)
+    y = batched_linear(x, w, b)
+    for i in range(3):
+        torch.testing.assert_close(y[i], x[i] @ w[i].T + b[i])
+    with pytest.raises(ValueError, match="weight sets"):
+        batched_linear(x, w[:2], b[:2])
+
+
+def test_param_spec_rejects_unknown_init_and_bad_head_input():
+    with pytest.raises(ValueError, match="unknown init"):
+        ParamSpec((2,), "xavier").sample()
+    head = HyperHead(4, {"w": (2,)})
+    with pytest.raises(ValueError, match=r"expected context \(B, 4\)"):
+        head(torch.randn(2, 5))
+
+
+def test_analytic_flops_match_the_counter():
+    target = TargetMLP([100, 256, 256, 12])
+    head = HyperHead(8, target.param_shapes)
+    params = head(torch.randn(1, 8))
+    x = torch.randn(1, 1, 100)
+    assert measured_flops(lambda: target(x, params)) == mlp_flops([100, 256, 256, 12])
+    ref = nn.Sequential(nn.Linear(100, 256), nn.ReLU(), nn.Linear(256, 12))
+    assert measured_flops(lambda: ref(torch.randn(7, 100))) == mlp_flops([100, 256, 12], rows=7)
