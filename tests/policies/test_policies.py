@@ -65,7 +65,8 @@ def test_policy_contract(name):
     n_valid = obs[OBS_ACTION_MASK].sum(1).float()
     expected = n_valid * (-torch.log(torch.tensor(0.9)) - 0.5 * torch.log(torch.tensor(2 * torch.pi)))
     torch.testing.assert_close(lp_mean, expected)
-    assert torch.allclose(ent, n_valid * (0.5 + 0.5 * torch.log(torch.tensor(2 * torch.pi)) + torch.log(torch.tensor(0.9))))
+    per_slot = 0.5 + 0.5 * torch.log(torch.tensor(2 * torch.pi)) + torch.log(torch.tensor(0.9))
+    torch.testing.assert_close(ent, n_valid * per_slot)
     # separate actor and critic networks
     actor_params = {id(p) for p in policy.actor.parameters()}
     assert not actor_params & {id(p) for p in policy.critic.parameters()}
