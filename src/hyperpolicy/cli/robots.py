@@ -1,0 +1,302 @@
+"""``hyperpolicy robots ...``: generate, mutate, vary, inspect, check and render robot sets."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hyperpolicy.cli import CLIError
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("robots", help="UNIMAL-like robot sets: generate, mutate, variants, info")
+    sub = parser.add_subparsers(dest="robots_command", metavar="SUBCOMMAND", required=True)
+
+    p = sub.add_parser("generate", help="generate N random robots into a robot set")
+    p.add_argument("--n", type=int, required=True, help="number of robots")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output robot-set directory (must not exist)")
+    p.add_argument("--max-limbs", type=int, default=None, help="override DesignConfig.max_limbs")
+    p.add_argument("--min-limbs", type=int, default=None, help="override DesignConfig.min_limbs")
+    p.add_argument("--prefix", default="gen", help="robot name prefix")
+    p.set_defaults(func=cmd_generate)
+
+    p = sub.add_parser("mutate", help="K mutated variants (1-3 mutations each) of every robot of a set")
+    p.add_argument("--robots", required=True, help="input robot-set directory")
+    p.add_argument("--k", type=int, required=True, help="mutants per robot")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_mutate)
+
+    p = sub.add_parser("variants", help="4 kinematics/dynamics variants of every robot (thesis 6.5.2)")
+    p.add_argument("--robots", required=True)
+    p.add_argument("--param", required=True, help="joint_range, gear, density, limb_length, damping, armature")
+    p.add_argument("--n", type=int, default=4, help="variants per robot")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_variants)
+
+    p = sub.add_parser("info", help="tree, degrees of freedom and feature summary of a robot or set")
+    p.add_argument("path", help="an MJCF file or a robot-set directory")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("check", help="refuse overlapping train/test robot sets")
+    p.add_argument("--train", required=True)
+    p.add_argument("--test", required=True)
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("render", help="render a robot standing on a floor to PNG (offscreen)")
+    p.add_argument("path", help="an MJCF file")
+    p.add_argument("--out", required=True, help="PNG file")
+    p.add_argument("--width", type=int, default=480)
+    p.add_argument("--height", type=int, default=360)
+    p.set_defaults(func=cmd_render)
+
+
+def _config(args):
+    from hyperpolicy.morphology.design import DesignConfig
+
+    overrides = {}
+    if getattr(args, "max_limbs", None) is not None:
+        overrides["max_limbs"] = args.max_limbs
+    if getattr(args, "min_limbs", None) is not None:
+        overrides["min_limbs"] = args.min_limbs
+    try:
+        return DesignConfig.from_dict(overrides)
+    except ValueError as e:
+        raise CLIError(str(e)) from e
+
+
+def _check_out(out: str) -> Path:
+    path = Path(out)
+    if path.exists():
+        raise CLIError(f"--out {out} already exists; choose a new directory")
+    return path
+
+
+def _load(path: str):
+    from hyperpolicy.morphology.design import load_robot_set
+
+    if not Path(path).is_dir():
+        raise CLIError(f"{path}: not a directory (expected a robot set with xml/ and metadata/)")
+    return load_robot_set(path)
+
+
+def cmd_generate(args) -> int:
+    from hyperpolicy.morphology.design import generate_robots, write_robot_set
+
+    if args.n < 1:
+        raise CLIError(f"--n must be >= 1, got {args.n}")
+    out = _check_out(args.out)
+    config = _config(args)
+    robots = generate_robots(args.n, args.seed, config, prefix=args.prefix)
+    write_robot_set(out, robots, config=config.to_dict(), seed=args.seed,
+                    provenance={"command": "generate", "prefix": args.prefix})
+    print(f"wrote {len(robots)} robots to {out}")
+    return 0
+
+
+def cmd_mutate(args) -> int:
+    from hyperpolicy.morphology.design import DesignConfig, DesignError, morphology_hash, mutate, write_robot_set
+
+    if args.k < 1:
+        raise CLIError(f"--k must be >= 1, got {args.k}")
+    out = _check_out(args.out)
+    config = DesignConfig()
+    robots = _load(args.robots)
+    mutants, ops_log, skipped = [], {}, 0
+    seen = {morphology_hash(r) for r in robots}
+    for i, robot in enumerate(robots):
+        rng = np.random.default_rng([args.seed, i])
+        made = 0
+        for _ in range(args.k * 5):  # a few spare draws for duplicates and failures
+            if made == args.k:
+                break
+            try:
+                mutant, ops = mutate(robot, int(rng.integers(1, 4)), rng, config)
+            except DesignError:
+                continue
+            if mutant.num_limbs > config.max_tokens or mutant.num_actuators > config.max_motors:
+                continue  # the operators respect the limits; kept as the reference's explicit filter
+            h = morphology_hash(mutant)
+            if h in seen:
+                continue
+            seen.add(h)
+            name = f"{robot.name}-mut{made}"
+            mutants.append(mutant.replace(name=name))
+            ops_log[name] = {"parent": robot.name, "mutations": ops}
+            made += 1
+        skipped += args.k - made
+    write_robot_set(out, mutants, config=config.to_dict(), seed=args.seed,
+                    provenance={"command": "mutate", "source": str(args.robots), "k": args.k,
+                                "mutants": ops_log})
+    print(f"wrote {len(mutants)} mutants of {len(robots)} robots to {out}"
+          + (f" ({skipped} requested mutants could not be made)" if skipped else ""))
+    return 0
+
+
+def cmd_variants(args) -> int:
+    from hyperpolicy.morphology.design import VARIANT_PARAMS, VariantConfig, make_variants, write_robot_set
+
+    if args.param not in VARIANT_PARAMS:
+        raise CLIError(f"--param must be one of {', '.join(VARIANT_PARAMS)}, got '{args.param}'")
+    if args.n < 1:
+        raise CLIError(f"--n must be >= 1, got {args.n}")
+    out = _check_out(args.out)
+    cfg = VariantConfig()
+    robots = _load(args.robots)
+    variants = []
+    for i, robot in enumerate(robots):
+        variants += make_variants(robot, args.param, args.n, np.random.default_rng([args.seed, i]), cfg)
+    write_robot_set(out, variants, config={"damping_range": cfg.damping_range,
+                                           "armature_range": cfg.armature_range,
+                                           "design": cfg.design.to_dict()},
+                    seed=args.seed, provenance={"command": "variants", "param": args.param,
+                                                "source": str(args.robots), "n": args.n})
+    print(f"wrote {len(variants)} '{args.param}' variants of {len(robots)} robots to {out}")
+    return 0
+
+
+def _raw_summary(robots) -> list[str]:
+    """Counts, masses and bounds of the raw design parameters over ``robots``."""
+    lengths = [limb.geom.length for r in robots for limb in r.limbs[1:]]
+    radii = [limb.geom.radius for r in robots for limb in r.limbs[1:]]
+    gears = [j.gear for r in robots for _, j in r.actuated_joints]
+    lo = [math.degrees(j.range[0]) for r in robots for _, j in r.joints]
+    hi = [math.degrees(j.range[1]) for r in robots for _, j in r.joints]
+    dens = [limb.geom.density for r in robots for limb in r.limbs]
+    masses = [r.total_mass for r in robots]
+
+    def rng_(xs, fmt="{:.3g}"):
+        return f"[{fmt.format(min(xs))}, {fmt.format(max(xs))}]" if xs else "-"
+
+    return [
+        f"limbs incl. torso: {rng_([r.num_limbs for r in robots])}   motors: "
+        f"{rng_([r.num_actuators for r in robots])}   total mass (kg): {rng_(masses)}",
+        f"limb fromto length: {rng_(lengths)}  radius: {rng_(radii)}  density: {rng_(dens)}",
+        f"joint range lo (deg): {rng_(lo)}  hi (deg): {rng_(hi)}  gear: {rng_(gears)}",
+    ]
+
+
+def _feature_summary(robots) -> list[str]:
+    from hyperpolicy.morphology import features
+
+    bounds = features.ContextBounds.fit(robots)
+    names = features.context_feature_names(bounds.max_joints)
+    lines = [f"morphology context ({len(names)} per limb; bounds over {len(robots)} robot(s)):"]
+    for k in range(0, len(names), 3):
+        lines.append("  " + "  ".join(f"{n:>14} [{bounds.lo[j]:+.3f}, {bounds.hi[j]:+.3f}]"
+                                      for j, n in list(enumerate(names))[k:k + 3]))
+    return lines
+
+
+def cmd_info(args) -> int:
+    from hyperpolicy.morphology import MorphologyError
+    from hyperpolicy.morphology.design import load_robot, load_robot_set, symmetric_groups
+
+    path = Path(args.path)
+    if path.is_dir():
+        robots = load_robot_set(path)
+    elif path.is_file():
+        robots = [load_robot(path)]
+    else:
+        raise CLIError(f"{path}: no such file or directory")
+    for robot in robots[:1] if len(robots) > 1 else robots:
+        print(robot.tree_str())
+        try:
+            pairs = [tuple(robot.limbs[i].name for i in g) for g in symmetric_groups(robot) if len(g) == 2]
+            print(f"symmetric pairs: {', '.join('/'.join(p) for p in pairs) or 'none'}")
+        except MorphologyError as e:
+            print(f"symmetric pairs: unknown ({e})")
+    if len(robots) > 1:
+        print(f"... {len(robots)} robots in {path}; the first is shown")
+    print(f"degrees of freedom (actuated): {', '.join(f'{r.name}={r.dof}' for r in robots[:10])}"
+          + (" ..." if len(robots) > 10 else ""))
+    for line in _raw_summary(robots):
+        print(line)
+    try:
+        lines = _feature_summary(robots)
+    except (ImportError, AttributeError, ValueError) as e:
+        lines = [f"(feature summary unavailable: {e})"]
+    for line in lines:
+        print(line)
+    return 0
+
+
+def cmd_check(args) -> int:
+    from hyperpolicy.morphology.design import check_disjoint
+
+    for p in (args.train, args.test):
+        if not Path(p).is_dir():
+            raise CLIError(f"{p}: not a robot-set directory")
+    counts = check_disjoint(args.train, args.test)
+    print(f"ok: train ({counts['train']} robots) and test ({counts['test']} robots) are disjoint")
+    return 0
+
+
+def render_png(morph, out: str | Path, width: int = 480, height: int = 360) -> Path:
+    """Render ``morph`` standing on a floor (lowest point touching it) from the side to a PNG file."""
+    from hyperpolicy.utils.gl import ensure_gl_backend, fast_render_settings
+
+    ensure_gl_backend()
+    import mujoco
+
+    from hyperpolicy.morphology import to_mjcf
+    from hyperpolicy.morphology.design import place_on_floor
+    from hyperpolicy.utils.io import atomic_path
+
+    placed = place_on_floor(morph, 0.0, 0.0)
+    model = mujoco.MjModel.from_xml_string(to_mjcf(placed, floor=True))
+    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    fast_render_settings(model)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    torso = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, placed.torso.name)
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
+    cam.trackbodyid = torso
+    cam.distance = 1.2 + 0.25 * placed.num_limbs ** 0.5
+    cam.azimuth, cam.elevation = 90.0, -15.0  # from the side (looking along +y)
+    renderer = mujoco.Renderer(model, height=height, width=width)
+    try:
+        renderer.update_scene(data, camera=cam)
+        pixels = renderer.render()  # (H, W, 3) uint8
+    finally:
+        renderer.close()
+    out = Path(out)
+    with atomic_path(out) as tmp:
+        tmp.write_bytes(_png_bytes(pixels))
+    return out
+
+
+def _png_bytes(pixels: np.ndarray) -> bytes:
+    """Encode an (H, W, 3) uint8 image as PNG with the standard library only."""
+    import struct
+    import zlib
+
+    h, w, _ = pixels.shape
+    raw = b"".join(b"\x00" + pixels[y].tobytes() for y in range(h))
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+
+
+def cmd_render(args) -> int:
+    from hyperpolicy.morphology.design import load_robot
+    from hyperpolicy.utils.gl import RenderUnavailable
+
+    path = Path(args.path)
+    if not path.is_file():
+        raise CLIError(f"{path}: no such MJCF file")
+    try:
+        out = render_png(load_robot(path), args.out, args.width, args.height)
+    except RenderUnavailable as e:
+        raise CLIError(str(e)) from e
+    print(f"wrote {out}")
+    return 0

@@ -1,0 +1,131 @@
+"""Checkpoints: ``config.json`` + ``model.safetensors`` + optimizer/normaliser/RNG state, nothing pickled.
+
+Layout of a run directory::
+
+    RUN/config.json                      the run's full config (architecture comes from here on resume)
+    RUN/checkpoints/iter_000010/         one checkpoint, built under a temp name and renamed (atomic)
+        model.safetensors                policy weights
+        optimizer.safetensors            optimizer tensors; param groups in state.json
+        extra.safetensors                normaliser statistics and other arrays
+        state.json                       step counters, RNG states, optimizer param groups
+        manifest.json                    sha256 of every file above
+    RUN/checkpoints/last                 text file naming the newest good checkpoint (atomic rename)
+
+A truncated or corrupt file fails the hash check with a :class:`CheckpointError` naming it; a failed
+write never touches the previous checkpoint or the ``last`` pointer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from hyperpolicy.utils.io import atomic_dir, atomic_write_json, atomic_write_text, sha256_file
+
+FILES = ("model.safetensors", "optimizer.safetensors", "extra.safetensors", "state.json")
+
+
+class CheckpointError(ValueError):
+    """A missing, truncated or inconsistent checkpoint; the message names the file."""
+
+
+def optimizer_to_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], list[dict]]:
+    sd = opt.state_dict()
+    tensors = {}
+    for idx, st in sd["state"].items():
+        for k, v in st.items():
+            tensors[f"state/{idx}/{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+    return tensors, sd["param_groups"]
+
+
+def optimizer_from_tensors(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], groups: list[dict]) -> None:
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for key, v in tensors.items():
+        _, idx, k = key.split("/", 2)
+        state.setdefault(int(idx), {})[k] = v
+    opt.load_state_dict({"state": state, "param_groups": groups})
+
+
+def save_checkpoint(run_dir: str | os.PathLike, name: str, model: torch.nn.Module,
+                    optimizer: torch.optim.Optimizer | None, extra: dict[str, np.ndarray | torch.Tensor],
+                    state: dict[str, Any], keep: int = 3) -> Path:
+    """Write ``RUN/checkpoints/<name>`` atomically, then point ``last`` at it; prune old ones."""
+    ckpt_root = Path(run_dir) / "checkpoints"
+    final = ckpt_root / name
+    if final.exists():
+        raise CheckpointError(f"{final}: checkpoint already exists")
+    for k, v in model.state_dict().items():
+        if not torch.isfinite(v).all():
+            raise CheckpointError(f"refusing to save {final}: parameter '{k}' has NaN/Inf values")
+    with atomic_dir(final) as tmp:
+        save_file({k: v.detach().contiguous() for k, v in model.state_dict().items()}, str(tmp / "model.safetensors"))
+        groups: list[dict] = []
+        opt_tensors: dict[str, torch.Tensor] = {}
+        if optimizer is not None:
+            opt_tensors, groups = optimizer_to_tensors(optimizer)
+        save_file({k: v.contiguous() for k, v in opt_tensors.items()}, str(tmp / "optimizer.safetensors"))
+        save_file({k: torch.as_tensor(np.asarray(v)).contiguous() if not torch.is_tensor(v) else v.contiguous()
+                   for k, v in extra.items()}, str(tmp / "extra.safetensors"))
+        (tmp / "state.json").write_text(json.dumps({**state, "optimizer_param_groups": groups}))
+        atomic_write_json(tmp / "manifest.json", {f: sha256_file(tmp / f) for f in FILES})
+    atomic_write_text(ckpt_root / "last", name + "\n")
+    existing = sorted(p for p in ckpt_root.iterdir() if p.is_dir() and not p.name.startswith("."))
+    for old in existing[:-keep] if keep > 0 else []:
+        if old.name != name:
+            for f in old.iterdir():
+                f.unlink()
+            old.rmdir()
+    return final
+
+
+def resolve(run_or_ckpt: str | os.PathLike) -> Path:
+    """A checkpoint directory from a run directory (its ``last`` pointer) or a checkpoint path."""
+    p = Path(run_or_ckpt)
+    if (p / "manifest.json").exists() or (p / "model.safetensors").exists():
+        return p
+    last = p / "checkpoints" / "last"
+    if not last.exists():
+        raise CheckpointError(f"{p}: no checkpoint found (missing {last})")
+    name = last.read_text().strip()
+    ckpt = p / "checkpoints" / name
+    if not ckpt.is_dir():
+        raise CheckpointError(f"{last}: points at '{name}', which does not exist")
+    return ckpt
+
+
+def load_checkpoint(run_or_ckpt: str | os.PathLike) -> dict[str, Any]:
+    """Verify and load a checkpoint. Returns {model, optimizer, optimizer_groups, extra, state, path}."""
+    ckpt = resolve(run_or_ckpt)
+    manifest_path = ckpt / "manifest.json"
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"{manifest_path}: unreadable checkpoint manifest ({e})") from e
+    for f in FILES:
+        path = ckpt / f
+        if not path.exists():
+            raise CheckpointError(f"{path}: missing checkpoint file")
+        if sha256_file(path) != manifest.get(f):
+            raise CheckpointError(f"{path}: content does not match the manifest hash (truncated or corrupt)")
+    try:
+        model = load_file(str(ckpt / "model.safetensors"))
+        optimizer = load_file(str(ckpt / "optimizer.safetensors"))
+        extra = load_file(str(ckpt / "extra.safetensors"))
+        state = json.loads((ckpt / "state.json").read_text())
+    except Exception as e:  # safetensors raises its own error type
+        raise CheckpointError(f"{ckpt}: cannot read checkpoint: {e}") from e
+    return {"model": model, "optimizer": optimizer, "optimizer_groups": state.pop("optimizer_param_groups", []),
+            "extra": extra, "state": state, "path": ckpt}
+
+
+def load_model_weights(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str) -> None:
+    missing, unexpected = model.load_state_dict(tensors, strict=False)
+    if missing or unexpected:
+        raise CheckpointError(f"{source}: weights do not fit the model (missing {missing[:5]}, unexpected "
+                              f"{unexpected[:5]})")

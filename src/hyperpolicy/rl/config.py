@@ -1,0 +1,114 @@
+"""Typed configs of a PPO run. Unknown keys are errors; values are validated in ``__post_init__``."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hyperpolicy.policies.base import from_dict
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters (REFERENCE section 4); defaults sized for the 2-core ``cpu`` preset."""
+
+    total_steps: int = 200_000
+    """Environment steps (all envs together) to train for."""
+    num_envs: int = 16
+    """Parallel environments in the batched env."""
+    rollout_steps: int = 128
+    """Steps per env per iteration (reference: 32 envs x 2560)."""
+    epochs: int = 8
+    """Passes over each rollout buffer."""
+    minibatch_size: int = 512
+    """Samples per gradient step (reference 5120)."""
+    lr: float = 3e-4
+    adam_eps: float = 1e-5
+    warmup_iters: int = 3
+    """Linear LR warm-up iterations, then cosine decay to 0 (``cosine``)."""
+    cosine: bool = True
+    clip: float = 0.2
+    """Surrogate clip range."""
+    value_clip: float | None = 0.2
+    """Clipped value loss range (None: plain MSE)."""
+    vf_coef: float = 0.5
+    ent_coef: float = 0.0
+    max_grad_norm: float = 0.5
+    gamma: float = 0.99
+    lam: float = 0.95
+    target_kl: float | None = None
+    """KL early stopping: stop the iteration's update when approx KL before a minibatch exceeds it
+    (MetaMorph*: 0.05 flat, 0.03 other tasks)."""
+    balanced_sampling: bool = True
+    """After ``balance_warmup_iters``, sample robots with probability proportional to 1/EMA(episode length)."""
+    balance_warmup_iters: int = 30
+    ema_alpha: float = 0.1
+    normalize_obs: bool = True
+    normalize_reward: bool = True
+    """Divide rewards by the running std of the discounted return (clip +-10)."""
+    num_workers: int | None = None
+    """Env worker processes (None: the batched env's measured default)."""
+    checkpoint_every: int = 10
+    """Iterations between checkpoints (the last iteration is always saved)."""
+    keep_checkpoints: int = 3
+
+    def __post_init__(self):
+        for f in ("total_steps", "num_envs", "rollout_steps", "epochs", "minibatch_size", "checkpoint_every"):
+            if getattr(self, f) <= 0:
+                raise ValueError(f"PPOConfig.{f} must be positive, got {getattr(self, f)}")
+        if not (0 < self.gamma <= 1 and 0 <= self.lam <= 1 and self.clip > 0 and self.lr > 0):
+            raise ValueError("PPOConfig: need 0 < gamma <= 1, 0 <= lam <= 1, clip > 0, lr > 0")
+        if self.target_kl is not None and self.target_kl <= 0:
+            raise ValueError(f"PPOConfig.target_kl must be positive or None, got {self.target_kl}")
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.rollout_steps
+
+    @property
+    def num_iterations(self) -> int:
+        return max(1, self.total_steps // self.batch_size)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a PPO run; saved as ``RUN/config.json``."""
+
+    policy: str
+    """Registered policy name (mlp, multi_robot_mlp, metamorph, metamorph_star, modumorph)."""
+    task: str
+    """Registered locomotion task."""
+    robots: tuple[str, ...]
+    """Robot MJCF files of the training pool."""
+    seed: int = 0
+    preset: str = "cpu"
+    policy_overrides: dict[str, Any] = field(default_factory=dict)
+    """Policy config fields on top of the preset (e.g. {"fa": true, "hn": false})."""
+    task_overrides: dict[str, Any] = field(default_factory=dict)
+    """Task config fields (e.g. {"episode_length": 500})."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+    def __post_init__(self):
+        if not self.robots:
+            raise ValueError("TrainConfig.robots: the training pool is empty")
+        object.__setattr__(self, "robots", tuple(str(r) for r in self.robots))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        d = dict(d)
+        if "ppo" in d:
+            d["ppo"] = from_dict(PPOConfig, d["ppo"])
+        return from_dict(cls, d)
+
+    @classmethod
+    def load(cls, path: str | Path) -> TrainConfig:
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except (OSError, json.JSONDecodeError, TypeError, ValueError) as e:
+            raise ValueError(f"{path}: invalid run config: {e}") from e

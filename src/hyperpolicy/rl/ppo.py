@@ -1,0 +1,271 @@
+"""PPO for universal morphology control: one readable training loop.
+
+    # SETUP    env pool, policy, optimizer, normalisers (or everything from the last checkpoint)
+    # ROLLOUT  T steps of N envs; the true final observation bootstraps time-limit truncations
+    # UPDATE   GAE, then epochs x minibatches of clipped PPO with KL early stopping
+    # LOG      one stdout line per iteration; TensorBoard train/, losses/
+    # SAMPLE   balanced robot sampling: p(robot) ~ 1 / EMA(episode length) after the warm-up
+    # SAVE     atomic checkpoint every few iterations and at the end
+
+Shapes: T rollout steps, N envs, L limbs, J joint slots, A = L*J actions, B minibatch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
+from hyperpolicy.envs.locomotion.keys import OBS_PROPRIO, OBS_STATE_MASK
+from hyperpolicy.envs.normalizer import RunningNormalizer
+from hyperpolicy.policies import build_policy, make_policy_config
+from hyperpolicy.policies.base import ActorCritic
+from hyperpolicy.rl.checkpoint import (
+    load_checkpoint,
+    load_model_weights,
+    optimizer_from_tensors,
+    save_checkpoint,
+)
+from hyperpolicy.rl.config import TrainConfig
+from hyperpolicy.rl.losses import approx_kl, compute_gae, normalize_advantages, policy_loss, value_loss
+from hyperpolicy.utils.io import atomic_write_json
+
+
+class TrainingDivergedError(RuntimeError):
+    """A loss or gradient became NaN/Inf; the run stops and its last good checkpoint is kept."""
+
+
+class ReturnNormalizer:
+    """Scales rewards by the running std of the discounted return (reference: clip +-10)."""
+
+    def __init__(self, num_envs: int, gamma: float, clip: float = 10.0):
+        self.stats = RunningNormalizer((1,), clip=clip)
+        self.ret = np.zeros(num_envs)
+        self.gamma, self.clip = gamma, clip
+
+    def __call__(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
+        self.ret = self.ret * self.gamma + reward
+        self.stats.update(self.ret[:, None])
+        self.ret[done] = 0.0
+        return np.clip(reward / np.sqrt(self.stats.var[0] + 1e-8), -self.clip, self.clip)
+
+
+def policy_config_for(cfg: TrainConfig, env: BatchedLocomotionEnv):
+    """The policy config: preset + overrides, with the env's dimensions filled in."""
+    c = env.config
+    dims = {"max_limbs": c.max_limbs, "max_joints": c.max_joints,
+            "state_dim": env.state_dim, "context_dim": env.context_dim, "heightmap_dim": env.heightmap_dim}
+    return make_policy_config(cfg.policy, cfg.preset, **{**dims, **cfg.policy_overrides})
+
+
+def make_env(cfg: TrainConfig, num_envs: int | None = None, robots=None, **kw) -> BatchedLocomotionEnv:
+    return BatchedLocomotionEnv(list(robots or cfg.robots), num_envs or cfg.ppo.num_envs, cfg.task,
+                                cfg.task_overrides, num_workers=kw.pop("num_workers", cfg.ppo.num_workers), **kw)
+
+
+def to_torch(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in obs.items()}
+
+
+def lr_at(it: int, cfg) -> float:
+    """Linear warm-up for ``warmup_iters`` then cosine decay to 0 over the remaining iterations."""
+    if it < cfg.warmup_iters:
+        return cfg.lr * (it + 1) / cfg.warmup_iters
+    if not cfg.cosine:
+        return cfg.lr
+    progress = (it - cfg.warmup_iters) / max(1, cfg.num_iterations - cfg.warmup_iters)
+    return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+
+
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable[[str], None] = print,
+          max_iterations: int | None = None) -> Path:
+    """Train ``cfg`` into run directory ``out``; returns it. ``resume`` continues from its last checkpoint."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    out = Path(out)
+    p = cfg.ppo
+    # ---------------------------------------------------------------------------------- SETUP
+    if resume:
+        saved = TrainConfig.load(out / "config.json")  # the architecture comes from the run, never from flags
+        if saved.to_dict() != cfg.to_dict():
+            log(f"resume: using the config saved in {out / 'config.json'}")
+        cfg, p = saved, saved.ppo
+        ckpt = load_checkpoint(out)
+    elif (out / "config.json").exists():
+        raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    torch.manual_seed(cfg.seed)
+    env = make_env(cfg)
+    policy: ActorCritic = build_policy(cfg.policy, policy_config_for(cfg, env))
+    optimizer = torch.optim.Adam(policy.parameters(), lr=p.lr, eps=p.adam_eps)
+    obs_norm = RunningNormalizer(env.observation_shape(OBS_PROPRIO), clip=10.0)
+    ret_norm = ReturnNormalizer(p.num_envs, p.gamma)
+    ep_len_ema = np.full(env.pool_size, np.nan)
+    start_it, global_step = 0, 0
+    rng = np.random.default_rng(cfg.seed)
+    torch_gen = torch.Generator().manual_seed(cfg.seed)
+    obs, _ = env.reset(seed=cfg.seed)
+    if resume:
+        load_model_weights(policy, ckpt["model"], str(ckpt["path"]))
+        optimizer_from_tensors(optimizer, ckpt["optimizer"], ckpt["optimizer_groups"])
+        st = ckpt["state"]
+        start_it, global_step = st["iteration"], st["global_step"]
+        obs_norm.load_state_dict({k[4:]: v.numpy() for k, v in ckpt["extra"].items() if k.startswith("obs/")})
+        ret_norm.stats.load_state_dict({k[4:]: v.numpy() for k, v in ckpt["extra"].items() if k.startswith("ret/")})
+        ret_norm.ret = ckpt["extra"]["ret_running"].numpy().astype(np.float64)
+        ep_len_ema = ckpt["extra"]["ep_len_ema"].numpy().astype(np.float64)
+        rng.bit_generator.state = st["numpy_rng"]
+        torch_gen.set_state(ckpt["extra"]["torch_rng"])
+        env.set_state(st["env"])
+        obs = env.current_observation()
+        if not np.isnan(ep_len_ema).all() and p.balanced_sampling and start_it >= p.balance_warmup_iters:
+            env.set_sampling_weights(_balanced_weights(ep_len_ema))
+        log(f"resumed {out} at iteration {start_it} ({global_step} steps)")
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out / "config.json", {**cfg.to_dict(), "policy_config": policy.config.to_dict()})
+    writer = SummaryWriter(str(out / "tb"), purge_step=global_step if resume else None)
+    n_params = sum(x.numel() for x in policy.parameters())
+    log(f"{cfg.policy} ({n_params / 1e6:.2f}M params) on {cfg.task}, {env.pool_size} robots, {p.num_envs} envs, "
+        f"{p.num_iterations} iterations x {p.batch_size} steps")
+    T, N = p.rollout_steps, p.num_envs
+    recent_returns: list[float] = []
+    metrics_path = out / "metrics.jsonl"
+    end_it = p.num_iterations if max_iterations is None else min(p.num_iterations, start_it + max_iterations)
+
+    try:
+        for it in range(start_it, end_it):
+            t0 = time.perf_counter()
+            lr = lr_at(it, p)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            # ------------------------------------------------------------------------ ROLLOUT
+            resample = bool(getattr(policy.config, "resample_dropout", False))
+            policy.train(resample)  # reference behaviour: dropout on while acting (thesis A.3)
+            buf: dict[str, list] = {"obs": [], "actions": [], "logp": [], "values": [], "rewards": [],
+                                    "next_values": [], "terminated": [], "dones": []}
+            episodes = []
+            for _ in range(T):
+                if p.normalize_obs:
+                    obs_norm.update(obs[OBS_PROPRIO], obs[OBS_STATE_MASK])
+                o = to_torch(_normalize(obs, obs_norm, p.normalize_obs))
+                actions, logp, value = policy.act(o, generator=torch_gen)
+                obs, reward, terminated, truncated, info = env.step(actions.numpy())
+                done = info["done"]
+                # V(s_{t+1}): the next state, or the true final observation when the episode ended
+                final = to_torch(_normalize(info["final_obs"], obs_norm, p.normalize_obs))
+                with torch.no_grad():
+                    next_value = policy.value(final)
+                scaled = ret_norm(reward, done) if p.normalize_reward else reward
+                buf["obs"].append(o)
+                buf["actions"].append(actions)
+                buf["logp"].append(logp)
+                buf["values"].append(value)
+                buf["next_values"].append(next_value)
+                buf["rewards"].append(torch.as_tensor(scaled, dtype=torch.float32))
+                buf["terminated"].append(torch.as_tensor(terminated))
+                buf["dones"].append(torch.as_tensor(done))
+                for i in np.flatnonzero(done):
+                    episodes.append((int(info["episode_robot"][i]), float(info["episode_return"][i]),
+                                     int(info["episode_length"][i])))
+            global_step += T * N
+            rollout_time = time.perf_counter() - t0
+            # --------------------------------------------------------------------------- UPDATE
+            stack = {k: torch.stack(v) for k, v in buf.items() if k != "obs"}  # (T, N, ...)
+            adv, returns = compute_gae(stack["rewards"], stack["values"], stack["next_values"],
+                                       stack["terminated"], stack["dones"], p.gamma, p.lam)
+            flat_obs = {k: torch.stack([o[k] for o in buf["obs"]]).flatten(0, 1) for k in buf["obs"][0]}  # (T*N, ...)
+            flat = {"actions": stack["actions"].flatten(0, 1), "logp": stack["logp"].flatten(0, 1),
+                    "values": stack["values"].flatten(0, 1), "adv": normalize_advantages(adv.flatten()),
+                    "returns": returns.flatten()}
+            policy.train()
+            stats = {"pg": [], "vf": [], "kl": [], "clipfrac": [], "entropy": []}
+            stopped, n_updates = False, 0
+            for _epoch in range(p.epochs):
+                perm = torch.randperm(T * N, generator=torch_gen)
+                for start in range(0, T * N, p.minibatch_size):
+                    mb = perm[start:start + p.minibatch_size]
+                    mb_obs = {k: v[mb] for k, v in flat_obs.items()}
+                    logp, entropy, v = policy.evaluate(mb_obs, flat["actions"][mb])
+                    kl = approx_kl(flat["logp"][mb], logp)
+                    if p.target_kl is not None and kl.item() > p.target_kl:
+                        stopped = True  # KL early stopping: before applying this minibatch
+                        break
+                    pg, clipfrac = policy_loss(logp, flat["logp"][mb], flat["adv"][mb], p.clip)
+                    vf = value_loss(v, flat["values"][mb], flat["returns"][mb], p.value_clip)
+                    ent = entropy.mean()
+                    loss = pg + p.vf_coef * vf - p.ent_coef * ent
+                    if not torch.isfinite(loss):
+                        raise TrainingDivergedError(
+                            f"iteration {it}: non-finite loss (policy {pg.item()}, value {vf.item()}); "
+                            f"stopping, the last good checkpoint in {out / 'checkpoints'} is kept")
+                    optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
+                    grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), p.max_grad_norm)
+                    if not torch.isfinite(grad_norm):
+                        raise TrainingDivergedError(
+                            f"iteration {it}: non-finite gradient norm; stopping, the last good checkpoint "
+                            f"in {out / 'checkpoints'} is kept")
+                    optimizer.step()
+                    n_updates += 1
+                    for k, val in (("pg", pg), ("vf", vf), ("kl", kl), ("clipfrac", clipfrac), ("entropy", ent)):
+                        stats[k].append(val.item())
+                if stopped:
+                    break
+            # ------------------------------------------------------------------------------ LOG
+            for robot, ret, length in episodes:
+                recent_returns.append(ret)
+                a = p.ema_alpha
+                ep_len_ema[robot] = length if np.isnan(ep_len_ema[robot]) else (1 - a) * ep_len_ema[robot] + a * length
+            recent_returns = recent_returns[-100:]
+            dt = time.perf_counter() - t0
+            mean = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
+            mean_ret = float(np.mean(recent_returns)) if recent_returns else float("nan")
+            row = {"iteration": it + 1, "global_step": global_step, "steps_per_s": T * N / dt,
+                   "rollout_steps_per_s": T * N / rollout_time, "lr": lr, "kl": mean["kl"],
+                   "clipfrac": mean["clipfrac"], "policy_loss": mean["pg"], "value_loss": mean["vf"],
+                   "entropy": mean["entropy"], "episodes": len(episodes), "mean_return": mean_ret,
+                   "kl_stopped": stopped, "updates": n_updates}
+            log(f"it {it + 1:4d}/{p.num_iterations} step {global_step:8d} | {row['steps_per_s']:6.0f} steps/s "
+                f"| kl {mean['kl']:.4f} clip {mean['clipfrac']:.3f}{' (KL stop)' if stopped else ''} "
+                f"| return {mean_ret:8.1f} ({len(episodes)} eps)")
+            for k in ("steps_per_s", "lr", "mean_return"):
+                writer.add_scalar(f"train/{k}", row[k], global_step)
+            for k in ("policy_loss", "value_loss", "kl", "clipfrac", "entropy"):
+                writer.add_scalar(f"losses/{k}", row[k], global_step)
+            with open(metrics_path, "a") as f:
+                f.write(json.dumps(row) + "\n")
+            # --------------------------------------------------------------------------- SAMPLE
+            if p.balanced_sampling and it + 1 >= p.balance_warmup_iters and not np.isnan(ep_len_ema).all():
+                env.set_sampling_weights(_balanced_weights(ep_len_ema))
+            # ----------------------------------------------------------------------------- SAVE
+            if (it + 1) % p.checkpoint_every == 0 or it + 1 == end_it:
+                extra = {"ep_len_ema": ep_len_ema, "ret_running": ret_norm.ret, "torch_rng": torch_gen.get_state()}
+                extra.update({f"obs/{k}": v for k, v in obs_norm.state_dict().items()})
+                extra.update({f"ret/{k}": v for k, v in ret_norm.stats.state_dict().items()})
+                save_checkpoint(out, f"iter_{it + 1:06d}", policy, optimizer, extra,
+                                {"iteration": it + 1, "global_step": global_step,
+                                 "numpy_rng": rng.bit_generator.state, "env": env.get_state()},
+                                keep=p.keep_checkpoints)
+    finally:
+        writer.close()
+        env.close()
+    return out
+
+
+def _balanced_weights(ep_len_ema: np.ndarray) -> np.ndarray:
+    """p(robot) proportional to 1 / EMA(episode length); unseen robots get the largest weight."""
+    inv = 1.0 / np.maximum(ep_len_ema, 1.0)
+    inv = np.where(np.isnan(inv), np.nanmax(inv) if not np.isnan(inv).all() else 1.0, inv)
+    return inv / inv.sum()
+
+
+def _normalize(obs: dict[str, np.ndarray], norm: RunningNormalizer, enabled: bool) -> dict[str, np.ndarray]:
+    if not enabled:
+        return obs
+    return {**obs, OBS_PROPRIO: norm.normalize(obs[OBS_PROPRIO], obs[OBS_STATE_MASK]).astype(np.float32)}

@@ -1,0 +1,85 @@
+"""Smoke tests of ``hyperpolicy robots`` with tiny sets."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+
+from hyperpolicy.cli import CLIError
+from hyperpolicy.cli import robots as robots_cli
+from hyperpolicy.morphology.design import load_robot_set
+
+
+def run(*argv: str) -> int:
+    parser = argparse.ArgumentParser(prog="hyperpolicy")
+    sub = parser.add_subparsers(dest="command", required=True)
+    robots_cli.register(sub)
+    args = parser.parse_args(["robots", *argv])
+    return args.func(args)
+
+
+@pytest.fixture(scope="module")
+def gen_set(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "gen"
+    assert run("generate", "--n", "2", "--seed", "3", "--out", str(out)) == 0
+    return out
+
+
+def test_generate_is_reproducible(gen_set, tmp_path):
+    again = tmp_path / "again"
+    assert run("generate", "--n", "2", "--seed", "3", "--out", str(again)) == 0
+    for f in (gen_set / "xml").glob("*.xml"):
+        assert (again / "xml" / f.name).read_bytes() == f.read_bytes()
+    with pytest.raises(CLIError, match="already exists"):
+        run("generate", "--n", "2", "--seed", "3", "--out", str(again))
+
+
+def test_mutate_and_variants(gen_set, tmp_path):
+    assert run("mutate", "--robots", str(gen_set), "--k", "2", "--seed", "0", "--out", str(tmp_path / "m")) == 0
+    mutants = load_robot_set(tmp_path / "m")
+    assert 1 <= len(mutants) <= 4
+    assert all(m.num_limbs <= 12 and m.num_actuators <= 16 for m in mutants)
+    prov = json.loads((tmp_path / "m" / "manifest.json").read_text())["provenance"]
+    assert all(1 <= len(v["mutations"]) <= 3 for v in prov["mutants"].values())
+    assert run("variants", "--robots", str(gen_set), "--param", "gear", "--seed", "0",
+               "--out", str(tmp_path / "v")) == 0
+    assert len(load_robot_set(tmp_path / "v")) == 8
+    with pytest.raises(CLIError, match="--param"):
+        run("variants", "--robots", str(gen_set), "--param", "colour", "--out", str(tmp_path / "x"))
+    # mutants and the set they came from are disjoint; a set is not disjoint from itself
+    assert run("check", "--train", str(gen_set), "--test", str(tmp_path / "m")) == 0
+    with pytest.raises(ValueError, match="overlap"):
+        run("check", "--train", str(gen_set), "--test", str(gen_set))
+
+
+def test_info(gen_set, capsys):
+    assert run("info", str(gen_set)) == 0
+    out = capsys.readouterr().out
+    assert "torso/0" in out and "degrees of freedom" in out and "joint range" in out
+    f = next((gen_set / "xml").glob("*.xml"))
+    assert run("info", str(f)) == 0
+    assert "symmetric pairs" in capsys.readouterr().out
+    with pytest.raises(CLIError):
+        run("info", str(gen_set / "nope.xml"))
+
+
+@pytest.mark.render
+def test_render_png(gen_set, tmp_path):
+    from hyperpolicy.utils.gl import RenderUnavailable, ensure_gl_backend
+
+    try:
+        ensure_gl_backend()
+    except RenderUnavailable as e:
+        pytest.skip(f"no offscreen GL backend: {e}")
+    f = next((gen_set / "xml").glob("*.xml"))
+    out = tmp_path / "robot.png"
+    assert run("render", str(f), "--out", str(out), "--width", "160", "--height", "120") == 0
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 1000
+    import zlib
+
+    idat = data[data.index(b"IDAT") + 4:data.index(b"IEND") - 8]
+    pixels = zlib.decompress(idat)
+    assert len(set(pixels[1:600])) > 3  # not a blank image
