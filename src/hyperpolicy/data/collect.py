@@ -128,17 +128,13 @@ class CollectReport:
             "episodes_per_min": 60.0 * self.episodes / s,
             "frames_per_s": self.frames / s,
             "sim_steps_per_s": sum(t.steps for t in self.tasks.values()) / s,
-            "tasks": {
-                k: {**dataclasses.asdict(v), "success_rate": v.success_rate} for k, v in self.tasks.items()
-            },
+            "tasks": {k: {**dataclasses.asdict(v), "success_rate": v.success_rate} for k, v in self.tasks.items()},
         }
 
 
 def metaworld_features(camera: str, image_size: int) -> dict[str, Feature]:
     return {
-        keys.image_key(camera): Feature(
-            "image", (image_size, image_size, 3), ["height", "width", "channels"]
-        ),
+        keys.image_key(camera): Feature("image", (image_size, image_size, 3), ["height", "width", "channels"]),
         keys.OBS_STATE: Feature("float32", (4,), list(STATE_NAMES)),
         keys.OBS_ENV_STATE: Feature("float32", (39,), None),
         keys.ACTION: Feature("float32", (4,), list(ACTION_NAMES)),
@@ -195,15 +191,11 @@ def _open_writer(config: CollectConfig) -> DatasetWriter:
         old = {k: writer.collection.get(k) for k in _FIXED_SETTINGS}
         if old != config.settings():
             diff = {k: (old[k], v) for k, v in config.settings().items() if old[k] != v}
-            raise DatasetError(
-                f"{out / 'meta/collection.json'}: cannot append, settings differ (old, new): {diff}"
-            )
+            raise DatasetError(f"{out / 'meta/collection.json'}: cannot append, settings differ (old, new): {diff}")
         want = {k: f.to_json() for k, f in features.items()}
         have = {k: writer.features[k].to_json() for k in features if k in writer.features}
         if want != have:
-            raise DatasetError(
-                f"{out / INFO_PATH}: features differ from a Meta-World collection with these settings"
-            )
+            raise DatasetError(f"{out / INFO_PATH}: features differ from a Meta-World collection with these settings")
         return writer
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise DatasetError(f"{out}: exists and is not a dataset directory; choose a new --out")

@@ -84,9 +84,7 @@ class Feature:
         try:
             shape = tuple(int(s) for s in d["shape"])
         except (TypeError, ValueError):
-            raise DatasetError(
-                f"{where}: features.{key}.shape: expected a list of ints, got {d['shape']!r}"
-            ) from None
+            raise DatasetError(f"{where}: features.{key}.shape: expected a list of ints, got {d['shape']!r}") from None
         dtype = str(d["dtype"])
         if dtype not in NUMERIC_DTYPES and dtype not in ("image", "video", "string"):
             raise DatasetError(f"{where}: features.{key}.dtype: unsupported dtype {dtype!r}")
@@ -145,7 +143,7 @@ def encode_png(image: np.ndarray, compress_level: int = 1) -> bytes:
 def decode_image(data: bytes) -> np.ndarray:
     """PNG/JPEG bytes -> (H, W, C) uint8."""
     with Image.open(io.BytesIO(data)) as im:
-        arr = np.asarray(im.convert("RGB") if im.mode not in ("RGB", "L") else im)
+        arr = np.array(im.convert("RGB") if im.mode not in ("RGB", "L") else im)  # writable copy
     return arr[..., None] if arr.ndim == 2 else arr
 
 
@@ -477,9 +475,7 @@ class DatasetWriter:
         """A writer appending to the dataset at ``root`` (written by us)."""
         meta = DatasetMeta.load(root)
         if meta.info.get("data_path") != DATA_PATH:
-            raise DatasetError(
-                f"{meta.root / INFO_PATH}: data_path {meta.info.get('data_path')!r}: cannot append"
-            )
+            raise DatasetError(f"{meta.root / INFO_PATH}: data_path {meta.info.get('data_path')!r}: cannot append")
         ranges = [(e["dataset_from_index"], e["dataset_to_index"]) for e in meta.episodes]
         expected = 0
         for i, (ep, (a, b)) in enumerate(zip(meta.episodes, ranges)):
@@ -488,9 +484,7 @@ class DatasetWriter:
                     f"{root}: episode table is not contiguous at episode {i}; run 'hyperpolicy demos check'"
                 )
             expected = b
-        writer = cls(
-            meta.root, meta.info, meta.features, meta.tasks, meta.paraphrases, meta.episodes, meta.collection
-        )
+        writer = cls(meta.root, meta.info, meta.features, meta.tasks, meta.paraphrases, meta.episodes, meta.collection)
         for tmp in list(meta.root.glob("**/.*.tmp")):  # leftovers of a killed process
             tmp.unlink(missing_ok=True)
         return writer
@@ -654,9 +648,7 @@ class DatasetWriter:
             for k in r:
                 names.setdefault(k, None)
         table = pa.Table.from_pylist([{k: r.get(k) for k in names} for r in rows])
-        with atomic_path(
-            self.root / EPISODES_PATH.format(chunk_index=0, file_index=0), suffix=".parquet"
-        ) as tmp:
+        with atomic_path(self.root / EPISODES_PATH.format(chunk_index=0, file_index=0), suffix=".parquet") as tmp:
             pq.write_table(table, tmp)
 
     def _file_number(self, ep: dict[str, Any]) -> int:

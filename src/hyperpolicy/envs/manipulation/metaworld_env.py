@@ -15,6 +15,7 @@ Observations are dicts keyed by the constants in :mod:`hyperpolicy.data.keys`::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import warnings
 from dataclasses import dataclass
@@ -25,7 +26,12 @@ import numpy as np
 
 from hyperpolicy.data import keys
 from hyperpolicy.envs.manipulation.instructions import INSTRUCTIONS, instruction, paraphrases
-from hyperpolicy.utils.gl import ensure_gl_backend, fast_render_settings
+from hyperpolicy.utils.gl import RenderUnavailable, ensure_gl_backend, fast_render_settings
+
+# MuJoCo fixes its GL backend when it is first imported (metaworld imports it), so pick one now;
+# without any backend only state-only environments work and render() raises RenderUnavailable.
+with contextlib.suppress(RenderUnavailable):
+    ensure_gl_backend()
 
 CAMERAS = ("corner", "corner2", "corner3", "corner4", "topview", "behindGripper", "gripperPOV")
 # The corner cameras' "up" axis points down in Meta-World's XML (e.g. corner has
@@ -129,9 +135,7 @@ class MetaWorldEnv(gym.Env):
             warnings.simplefilter("ignore")
             import metaworld  # noqa: F401  (registers the Meta-World/* Gymnasium ids)
 
-            self._env = gym.make(
-                "Meta-World/MT1", env_name=config.task, seed=config.seed, disable_env_checker=True
-            )
+            self._env = gym.make("Meta-World/MT1", env_name=config.task, seed=config.seed, disable_env_checker=True)
         self._env.get_wrapper_attr("toggle_sample_tasks_on_reset")(False)
         self._tasks = list(self._env.get_wrapper_attr("tasks"))
         self._mw = self._env.unwrapped

@@ -1,0 +1,294 @@
+"""``hyperpolicy bench data``: throughput of demonstration collection and loading, expert success.
+
+Measures, on this machine:
+
+* collection throughput (episodes/min, frames/s) with images at 64 and 128 px (scripted experts,
+  PNG encoding and parquet writing included), on a fixed task set;
+* loader throughput (samples/s) for per-item collation and for batched fetches, cold (decoding
+  PNGs) and warm (decoded-frame cache);
+* the scripted experts' success rate on every MT10 task (state only, no rendering).
+
+Writes a JSON file and, with ``--docs DIR``, ``DIR/data.md`` plus ``DIR/data_*.png`` plots.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import shlex
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+
+def register(subparsers) -> None:
+    """Add the ``data`` subcommand to ``hyperpolicy bench``'s subparsers."""
+    p = subparsers.add_parser("data", help="collection / loader throughput and MT10 expert success")
+    p.add_argument("--json", type=Path, required=True, help="write the results here")
+    p.add_argument("--docs", type=Path, default=None, help="also write DIR/data.md and DIR/data_*.png")
+    p.add_argument("--collect-tasks", default="reach-v3,push-v3,drawer-open-v3")
+    p.add_argument("--collect-episodes", type=int, default=4, help="episodes per task per image size")
+    p.add_argument("--sizes", default="64,128", help="image sizes for the collection benchmark")
+    p.add_argument("--success-episodes", type=int, default=20, help="expert episodes per MT10 task")
+    p.add_argument("--dataset", type=Path, default=None, help="measure the loader on this dataset")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--chunk-size", type=int, default=8)
+    p.add_argument("--loader-samples", type=int, default=8192)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run)
+
+
+def machine() -> dict[str, Any]:
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    from hyperpolicy.utils.gl import RenderUnavailable, ensure_gl_backend
+
+    try:
+        backend = ensure_gl_backend()
+    except RenderUnavailable:
+        backend = "none"
+    return {
+        "cpu": cpu,
+        "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "mujoco_gl": backend,
+        "platform": platform.platform(),
+    }
+
+
+def bench_collection(tasks: str, episodes: int, size: int, seed: int, workdir: Path) -> dict[str, Any]:
+    from hyperpolicy.data.collect import CollectConfig, collect_metaworld
+
+    out = workdir / f"collect_{size}"
+    cfg = CollectConfig(tasks=tasks, episodes_per_task=episodes, out=out, image_size=size, seed=seed, progress=False)
+    report = collect_metaworld(cfg).to_json()
+    size_mb = sum(p.stat().st_size for p in out.rglob("*.parquet")) / 2**20
+    return {
+        "image_size": size,
+        "tasks": list(cfg.tasks),
+        "episodes": report["episodes"],
+        "frames": report["frames"],
+        "seconds": report["seconds"],
+        "episodes_per_min": report["episodes_per_min"],
+        "frames_per_s": report["frames_per_s"],
+        "dataset_mb": size_mb,
+        "dir": str(out),
+    }
+
+
+def bench_loader(root: Path, batch_size: int, chunk_size: int, samples: int, seed: int) -> dict[str, Any]:
+    import torch
+
+    from hyperpolicy.data.dataset import DemoDataset, TaskBalancedSampler, make_loader
+
+    t0 = time.perf_counter()
+    ds = DemoDataset(root, chunk_size=chunk_size, paraphrase=True)
+    open_s = time.perf_counter() - t0
+
+    def measure(loader) -> float:
+        n = 0
+        t = time.perf_counter()
+        for batch in loader:
+            n += len(batch["index"])
+        return n / (time.perf_counter() - t)
+
+    sampler = TaskBalancedSampler(ds, num_samples=samples, seed=seed)
+    per_item_cold = measure(torch.utils.data.DataLoader(ds, batch_size=batch_size, sampler=sampler))
+    ds = DemoDataset(root, chunk_size=chunk_size, paraphrase=True, check=False)
+    batched_cold = measure(make_loader(ds, batch_size, sampler=TaskBalancedSampler(ds, samples, seed=seed)))
+    batched_warm = measure(make_loader(ds, batch_size, sampler=TaskBalancedSampler(ds, samples, seed=seed)))
+    t0 = time.perf_counter()
+    ds.preload()
+    preload_s = time.perf_counter() - t0
+    return {
+        "dataset": str(root),
+        "frames": len(ds),
+        "batch_size": batch_size,
+        "chunk_size": chunk_size,
+        "open_s": open_s,
+        "preload_s": preload_s,
+        "samples_per_s": {
+            "per_item_cold": per_item_cold,
+            "batched_cold": batched_cold,
+            "batched_warm": batched_warm,
+        },
+    }
+
+
+def bench_expert_success(episodes: int, seed: int) -> dict[str, Any]:
+    from hyperpolicy.data.collect import attempt_seed, run_episode
+    from hyperpolicy.envs.manipulation import MT10, MetaWorldConfig, MetaWorldEnv
+
+    out = {}
+    for task in MT10:
+        t0 = time.perf_counter()
+        ok = 0
+        steps = 0
+        with MetaWorldEnv(MetaWorldConfig(task=task, seed=seed, render=False)) as env:
+            for a in range(episodes):
+                reset_seed, variant = attempt_seed(seed, task, a)
+                frames, n = run_episode(env, reset_seed, variant, post_success_steps=0, max_steps=500)
+                ok += frames is not None
+                steps += n
+        out[task] = {
+            "episodes": episodes,
+            "successes": ok,
+            "success_rate": ok / episodes,
+            "steps_per_s": steps / (time.perf_counter() - t0),
+        }
+    return out
+
+
+def run(args) -> int:
+    from hyperpolicy.utils.io import atomic_write_json
+
+    argv = sys.argv[1:]
+    if "bench" in argv:  # called from the CLI: record the command line as typed
+        command = "hyperpolicy " + " ".join(shlex.quote(a) for a in argv[argv.index("bench") :])
+    else:
+        command = f"hyperpolicy bench data --json {args.json}"
+    sizes = [int(s) for s in str(args.sizes).split(",") if s.strip()]
+    results: dict[str, Any] = {
+        "command": command,
+        "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "machine": machine(),
+        "collection": [],
+    }
+    with tempfile.TemporaryDirectory(prefix="hp_bench_data_") as tmp:
+        work = Path(tmp)
+        for size in sizes:
+            print(f"collection at {size} px ...", flush=True)
+            results["collection"].append(
+                bench_collection(args.collect_tasks, args.collect_episodes, size, args.seed, work)
+            )
+        root = args.dataset or work / f"collect_{sizes[0]}"
+        print(f"loader on {root} ...", flush=True)
+        results["loader"] = bench_loader(root, args.batch_size, args.chunk_size, args.loader_samples, args.seed)
+    print(f"expert success on MT10 ({args.success_episodes} episodes per task) ...", flush=True)
+    results["expert_success"] = bench_expert_success(args.success_episodes, args.seed)
+    if args.dataset is not None:
+        from hyperpolicy.data.collect import expert_success_rates
+        from hyperpolicy.data.lerobot import DatasetMeta
+
+        meta = DatasetMeta.load(args.dataset)
+        results["dataset"] = {
+            "dir": str(args.dataset),
+            "episodes": len(meta.episodes),
+            "frames": meta.total_frames,
+            "tasks": len(meta.tasks),
+            "expert_success_during_collection": expert_success_rates(meta.collection, meta.episodes),
+        }
+    atomic_write_json(args.json, results)
+    print(json.dumps({k: v for k, v in results.items() if k != "machine"}, indent=1)[:3000])
+    if args.docs is not None:
+        write_docs(results, args.docs)
+        print(f"wrote {args.docs / 'data.md'}")
+    return 0
+
+
+def write_docs(results: dict[str, Any], docs: Path) -> None:
+    """Markdown table and plots of a results dict (``docs/results/data.md``, ``data_*.png``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hyperpolicy.utils.io import atomic_path, atomic_write_text
+
+    m = results["machine"]
+    cmd = results["command"]
+    lines = [
+        "# Data pipeline benchmark",
+        "",
+        f"Produced by `{cmd}` on {results['date']}.",
+        "",
+        f"Machine: {m['cpu']}, {m['cores']} cores available, Python {m['python']}, torch {m['torch']}, "
+        f"MUJOCO_GL={m['mujoco_gl']} (software rendering on llvmpipe, no GPU). Other jobs may have shared "
+        "the CPUs, so treat throughput figures as lower bounds.",
+        "",
+        "## Collection throughput (scripted experts, images, PNG + parquet writing)",
+        "",
+        "| image size | tasks | episodes | frames | episodes/min | frames/s | dataset MB |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for c in results["collection"]:
+        lines.append(
+            f"| {c['image_size']} px | {', '.join(c['tasks'])} | {c['episodes']} | {c['frames']} | "
+            f"{c['episodes_per_min']:.1f} | {c['frames_per_s']:.1f} | {c['dataset_mb']:.1f} |"
+        )
+    ld = results["loader"]
+    sps = ld["samples_per_s"]
+    lines += [
+        "",
+        f"## Loader throughput (batch {ld['batch_size']}, action chunk {ld['chunk_size']}, one process)",
+        "",
+        f"Dataset: `{ld['dataset']}` ({ld['frames']} frames); open + cheap checks {ld['open_s']:.2f} s, "
+        f"decoding every frame into the cache {ld['preload_s']:.2f} s.",
+        "",
+        "| access path | samples/s |",
+        "| --- | ---: |",
+        f"| per-item `__getitem__` + default collate, cold cache | {sps['per_item_cold']:.0f} |",
+        f"| batched `make_loader`, cold cache (decodes PNG) | {sps['batched_cold']:.0f} |",
+        f"| batched `make_loader`, warm cache | {sps['batched_warm']:.0f} |",
+        "",
+        "## Scripted-expert success on MT10 (state only, seed-determined goal variants)",
+        "",
+        "| task | successes | success rate | env steps/s (no rendering) |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for task, r in results["expert_success"].items():
+        lines.append(
+            f"| {task} | {r['successes']}/{r['episodes']} | {r['success_rate']:.2f} | {r['steps_per_s']:.0f} |"
+        )
+    if "dataset" in results:
+        d = results["dataset"]
+        lines += [
+            "",
+            f"## Collected dataset `{d['dir']}`",
+            "",
+            f"{d['episodes']} episodes, {d['frames']} frames, {d['tasks']} tasks. Expert success during "
+            "collection (kept / attempted):",
+            "",
+            "| task | success |",
+            "| --- | ---: |",
+        ]
+        for task, r in d["expert_success_during_collection"].items():
+            lines.append(f"| {task} | {r:.2f} |")
+    lines += ["", "![throughput and expert success](data_bench.png)", ""]
+    atomic_write_text(docs / "data.md", "\n".join(lines))
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    sizes = [f"{c['image_size']} px" for c in results["collection"]]
+    axes[0].bar(sizes, [c["frames_per_s"] for c in results["collection"]], color="tab:blue")
+    axes[0].set_title("collection frames/s")
+    axes[1].bar(
+        ["item, cold", "batch, cold", "batch, warm"],
+        [sps["per_item_cold"], sps["batched_cold"], sps["batched_warm"]],
+        color="tab:green",
+    )
+    axes[1].set_title("loader samples/s")
+    tasks = list(results["expert_success"])
+    axes[2].barh(
+        [t.replace("-v3", "") for t in tasks],
+        [results["expert_success"][t]["success_rate"] for t in tasks],
+        color="tab:orange",
+    )
+    axes[2].set_xlim(0, 1)
+    axes[2].set_title("MT10 expert success")
+    fig.tight_layout()
+    with atomic_path(docs / "data_bench.png", suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)

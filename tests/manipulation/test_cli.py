@@ -1,0 +1,72 @@
+"""`hyperpolicy demos ...` subcommands (info, view, check, import-hdf5) and `bench data` wiring."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from hyperpolicy.cli import demos
+
+from .conftest import SYN_LENGTHS
+from .test_hdf5_import import make_libero_file
+
+
+def run(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="hyperpolicy")
+    demos.register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_info(synthetic_dataset, capsys):
+    assert run(["demos", "info", str(synthetic_dataset), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["episodes"] == 3 and out["frames"] == sum(SYN_LENGTHS)
+    assert out["per_task"]["push the red block"]["episodes"] == 2
+    assert run(["demos", "info", str(synthetic_dataset)]) == 0
+    assert "open the drawer" in capsys.readouterr().out
+
+
+def test_view_png_and_gif(synthetic_dataset, tmp_path):
+    png = tmp_path / "strip.png"
+    assert run(["demos", "view", str(synthetic_dataset), "--episode", "2", "--out", str(png), "--frames", "4"]) == 0
+    strip = np.asarray(Image.open(png))
+    assert strip.shape == (16, 4 * 16, 3)
+    assert strip[0, 0, 0] == 20 and strip[0, 3 * 16, 0] == 26  # marker pixels of frames 0 and 6 of episode 2
+    gif = tmp_path / "ep.gif"
+    assert run(["demos", "view", str(synthetic_dataset), "--episode", "1", "--out", str(gif)]) == 0
+    with Image.open(gif) as im:
+        assert im.n_frames == SYN_LENGTHS[1]
+    from hyperpolicy.cli import CLIError
+
+    with pytest.raises(CLIError, match="episodes 0..2"):
+        run(["demos", "view", str(synthetic_dataset), "--episode", "9", "--out", str(png)])
+
+
+def test_check_exit_codes(synthetic_dataset, capsys):
+    assert run(["demos", "check", str(synthetic_dataset)]) == 0
+    (synthetic_dataset / "data/chunk-000/file-002.parquet").unlink()
+    assert run(["demos", "check", str(synthetic_dataset)]) == 1
+    assert "data/chunk-000/file-002.parquet" in capsys.readouterr().out
+
+
+def test_import_hdf5_cli(tmp_path, capsys):
+    f = make_libero_file(tmp_path / "a.hdf5", "stack the blocks", lengths=(3, 4))
+    out = tmp_path / "imported"
+    assert run(["demos", "import-hdf5", str(f), "--out", str(out), "--no-progress"]) == 0
+    assert "2 episodes, 7 frames" in capsys.readouterr().out
+    assert run(["demos", "check", str(out)]) == 0
+
+
+def test_bench_data_registers_on_bench_subparsers(tmp_path):
+    from hyperpolicy.bench import data as bench_data
+
+    parser = argparse.ArgumentParser()
+    bench = parser.add_subparsers(dest="command").add_parser("bench").add_subparsers(dest="bench_command")
+    bench_data.register(bench)
+    args = parser.parse_args(["bench", "data", "--json", str(tmp_path / "x.json"), "--sizes", "64"])
+    assert args.func is bench_data.run and args.sizes == "64" and args.collect_episodes == 4
