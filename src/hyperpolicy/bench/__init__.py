@@ -1,0 +1,1 @@
+"""Benchmarks behind ``hyperpolicy bench <name>``: each module exposes ``register(bench_subparsers)``."""

@@ -1,0 +1,261 @@
+"""``hyperpolicy bench env``: batched locomotion env throughput against raw MuJoCo physics.
+
+In one run, per task: the batched env's env-steps/s for each mode (in-process and W worker
+processes; random actions, auto-reset included), and the raw ``mj_step(m, d, nstep=frame_skip)``
+rate on the same robots' compiled scenes (same terrain, one process, no observation, no reset
+logic) -- i.e. raw mj_step/s divided by the frame skip. ``ratio`` = env-steps/s of the fastest mode
+/ raw steps/s. Compare numbers only within one run: the machine is shared.
+
+    hyperpolicy bench env --task flat,variable_terrain --robots ../shared/unimal/train/xml \\
+        --num-envs 16 --seconds 20 --json docs/results/env_throughput.json \\
+        --markdown docs/results/env_throughput.md --plot docs/results/env_throughput.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import glob
+import os
+import platform
+import shlex
+import sys
+import time
+
+import numpy as np
+
+from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
+
+
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _mode_name(workers: int) -> str:
+    return "in_process" if workers == 0 else f"workers_{workers}"
+
+
+def measure_env(
+    robots: list[str],
+    task: str,
+    num_envs: int,
+    workers: int,
+    seconds: float,
+    warmup: float = 1.0,
+    seed: int = 0,
+) -> dict:
+    from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
+
+    t0 = time.perf_counter()
+    env = BatchedLocomotionEnv(robots, num_envs, task=task, num_workers=workers)
+    try:
+        _, info = env.reset(seed=seed)
+        setup = time.perf_counter() - t0
+        rng = np.random.default_rng(seed)
+        bank = rng.uniform(-1, 1, (64, num_envs, env.action_dim))
+        end = time.perf_counter() + warmup
+        i = 0
+        while time.perf_counter() < end:
+            env.step(bank[i % 64])
+            i += 1
+        steps, episodes = 0, 0
+        t = time.perf_counter()
+        while time.perf_counter() - t < seconds:
+            *_, info = env.step(bank[steps % 64])
+            episodes += int(info["done"].sum())
+            steps += 1
+        dt = time.perf_counter() - t
+    finally:
+        env.close()
+    return {
+        "workers": workers,
+        "env_steps_per_s": steps * num_envs / dt,
+        "batch_steps": steps,
+        "episodes_finished": episodes,
+        "setup_s": setup,
+    }
+
+
+def measure_raw(robots: list[str], task: str, num_envs: int, seconds: float, seed: int = 0) -> dict:
+    """mj_step throughput on the scenes of the first robots the batched env would draw (same seed)."""
+    import mujoco
+
+    from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
+
+    env = BatchedLocomotionEnv(robots, num_envs, task=task, num_workers=0)
+    _, info = env.reset(seed=seed)
+    sims = env.sims()  # the same robots, terrains and initial states as the measured env
+    cfg = env.config
+    rng = np.random.default_rng(seed)
+    ctrl = [rng.uniform(-1, 1, (64, s.model.nu)) for s in sims]
+    pairs = [(s.model, s.data) for s in sims]
+    fs = cfg.frame_skip
+    steps, t = 0, time.perf_counter()
+    while time.perf_counter() - t < seconds:
+        k = steps % 64
+        for j, (m, d) in enumerate(pairs):
+            d.ctrl[:] = ctrl[j][k]
+            mujoco.mj_step(m, d, nstep=fs)
+        steps += 1
+        if steps % cfg.episode_length == 0:
+            for m, d in pairs:
+                mujoco.mj_resetData(m, d)
+    dt = time.perf_counter() - t
+    env.close()
+    return {
+        "raw_steps_per_s": steps * len(pairs) / dt,
+        "mj_step_per_s": steps * len(pairs) * fs / dt,
+        "robot_index": info["robot_index"].tolist(),
+    }
+
+
+def run_bench(args: argparse.Namespace) -> dict:
+    from hyperpolicy.envs.locomotion.batched import default_num_workers
+
+    robots = sorted(glob.glob(os.path.join(args.robots, "*.xml")))
+    if not robots:
+        raise FileNotFoundError(f"{args.robots}: no *.xml robots found")
+    workers = [int(w) for w in str(args.workers).split(",")]
+    results = {}
+    for task in args.task.split(","):
+        print(f"[bench env] {task}: raw mj_step on {args.num_envs} robots for {args.seconds:g} s", flush=True)
+        raw = measure_raw(robots, task, args.num_envs, args.seconds)
+        modes = {}
+        for w in workers:
+            print(f"[bench env] {task}: batched env, {_mode_name(w)}, {args.seconds:g} s", flush=True)
+            r = measure_env(robots, task, args.num_envs, w, args.seconds)
+            r["ratio"] = r["env_steps_per_s"] / raw["raw_steps_per_s"]
+            modes[_mode_name(w)] = r
+            print(
+                f"[bench env] {task}: {_mode_name(w)} {r['env_steps_per_s']:.0f} env-steps/s "
+                f"(raw {raw['raw_steps_per_s']:.0f}/s, ratio {r['ratio']:.2f})",
+                flush=True,
+            )
+        best = max(modes, key=lambda k: modes[k]["env_steps_per_s"])
+        results[task] = {
+            "env_steps_per_s": modes[best]["env_steps_per_s"],
+            "raw_steps_per_s": raw["raw_steps_per_s"],
+            "ratio": modes[best]["ratio"],
+            "best_mode": best,
+            "modes": modes,
+            "raw": raw,
+        }
+    first = next(iter(results.values()))
+    return {
+        # headline numbers: the first task (flat in the documented run)
+        "env_steps_per_s": first["env_steps_per_s"],
+        "raw_steps_per_s": first["raw_steps_per_s"],
+        "ratio": first["ratio"],
+        "tasks": results,
+        "num_envs": args.num_envs,
+        "seconds": args.seconds,
+        "robots": args.robots,
+        "num_robots": len(robots),
+        "default_mode": _mode_name(default_num_workers(args.num_envs)),
+        "frame_skip": 4,
+        "machine": {
+            "cpus": os.cpu_count(),
+            "cpu": _cpu_name(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "loadavg_at_end": os.getloadavg(),
+        },
+        "mujoco": __import__("mujoco").__version__,
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "command": "hyperpolicy " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+        if os.path.basename(sys.argv[0]) in ("hyperpolicy", "__main__.py")
+        else " ".join(map(shlex.quote, sys.argv)),
+    }
+
+
+def write_markdown(res: dict, path: str, machine_label: str = "2-core CPU") -> None:
+    lines = [
+        "# Locomotion env throughput",
+        "",
+        f"Command: `{res['command']}`  ",
+        f"Machine: {machine_label} ({res['machine']['cpu']}, "
+        f"{res['machine']['cpus']} cores, shared), MuJoCo {res['mujoco']}, date {res['date']}.  ",
+        f"{res['num_envs']} envs over {res['num_robots']} robots from `{res['robots']}`, "
+        f"{res['seconds']:g} s per measurement, random actions, auto-reset included.",
+        "",
+        "`raw` = `mj_step(m, d, nstep=4)` control steps/s on the same robots and terrains in one process "
+        "(no observation, reward or reset logic); ratio = env / raw.",
+        "",
+        "| task | mode | env steps/s | raw steps/s | ratio |",
+        "| --- | --- | ---: | ---: | ---: |",
+    ]
+    for task, r in res["tasks"].items():
+        for mode, m in r["modes"].items():
+            mark = " (fastest)" if mode == r["best_mode"] else ""
+            lines.append(
+                f"| {task} | {mode}{mark} | {m['env_steps_per_s']:,.0f} | {r['raw_steps_per_s']:,.0f} | "
+                f"{m['ratio']:.2f} |"
+            )
+    lines.append("")
+    atomic_write_text(path, "\n".join(lines))
+
+
+def write_plot(res: dict, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(res["tasks"])
+    labels = ["raw mj_step (1 proc)"] + list(next(iter(res["tasks"].values()))["modes"])
+    width = 0.8 / len(labels)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for k, lab in enumerate(labels):
+        vals = [
+            res["tasks"][t]["raw_steps_per_s"] if k == 0 else res["tasks"][t]["modes"][lab]["env_steps_per_s"]
+            for t in tasks
+        ]
+        bars = ax.bar(np.arange(len(tasks)) + (k - (len(labels) - 1) / 2) * width, vals, width, label=lab)
+        ax.bar_label(bars, fmt="%.0f", fontsize=7)
+    ax.set_xticks(np.arange(len(tasks)), tasks)
+    ax.set_ylabel("control steps / s")
+    ax.set_title(f"Locomotion env throughput, {res['num_envs']} envs, 2-core CPU ({res['date']})", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _main(args: argparse.Namespace) -> int:
+    res = run_bench(args)
+    atomic_write_json(args.json, res)
+    print(f"[bench env] wrote {args.json}")
+    if args.markdown:
+        write_markdown(res, args.markdown)
+        print(f"[bench env] wrote {args.markdown}")
+    if args.plot:
+        write_plot(res, args.plot)
+        print(f"[bench env] wrote {args.plot}")
+    return 0
+
+
+def register(bench_subparsers) -> None:
+    p = bench_subparsers.add_parser(
+        "env",
+        help="batched locomotion env throughput vs raw mj_step",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--task", default="flat", help="task name, or several separated by commas")
+    p.add_argument("--robots", required=True, help="folder of robot MJCF files (*.xml)")
+    p.add_argument("--num-envs", type=int, default=16)
+    p.add_argument(
+        "--seconds", type=float, default=20.0, help="measurement time per mode and for raw physics"
+    )
+    p.add_argument("--workers", default="0,2", help="worker counts to measure, e.g. '0,2' (0 = in-process)")
+    p.add_argument("--json", required=True, help="output JSON file")
+    p.add_argument("--markdown", default=None, help="also write a Markdown table here")
+    p.add_argument("--plot", default=None, help="also write a PNG bar plot here")
+    p.set_defaults(func=_main)

@@ -1,0 +1,110 @@
+"""``hyperpolicy train`` and ``hyperpolicy eval``: PPO runs of the morphology-control policies."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from hyperpolicy.cli import CLIError
+
+
+def robot_files(path: str | Path) -> list[str]:
+    """Robot MJCF files of a robot set (``DIR/xml/*.xml``), a folder of XMLs, or one file."""
+    p = Path(path)
+    if p.is_file():
+        return [str(p)]
+    for d in (p / "xml", p):
+        files = sorted(d.glob("*.xml")) if d.is_dir() else []
+        if files:
+            return [str(f) for f in files]
+    raise CLIError(f"{p}: no robot MJCF files (expected DIR/xml/*.xml, DIR/*.xml or a file)")
+
+
+def _json_arg(text: str | None, what: str) -> dict:
+    if not text:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise CLIError(f"{what}: not valid JSON ({e})") from e
+    if not isinstance(value, dict):
+        raise CLIError(f"{what}: expected a JSON object")
+    return value
+
+
+def register(sub) -> None:
+    from hyperpolicy.envs.locomotion.tasks import list_tasks
+    from hyperpolicy.policies import POLICIES, PRESETS
+
+    p = sub.add_parser("train", help="train a morphology-control policy with PPO")
+    p.add_argument("--policy", choices=sorted(POLICIES), required=True)
+    p.add_argument("--task", choices=list_tasks(), default="flat")
+    p.add_argument("--robots", required=True, help="robot set dir (xml/ + metadata/), folder of XMLs or a file")
+    p.add_argument("--preset", choices=PRESETS, default="cpu", help="model size preset (default %(default)s)")
+    p.add_argument("--total-steps", type=int, default=200_000)
+    p.add_argument("--num-envs", type=int, default=16)
+    p.add_argument("--rollout-steps", type=int, default=128)
+    p.add_argument("--target-kl", type=float, default=None,
+                   help="KL early stopping threshold (MetaMorph*/ModuMorph: 0.05 flat, 0.03 others)")
+    p.add_argument("--fa", choices=("on", "off"), default=None, help="ModuMorph fixed attention")
+    p.add_argument("--hn", choices=("on", "off"), default=None, help="ModuMorph hypernetwork layers")
+    p.add_argument("--policy-config", default=None, help='JSON object of policy config overrides')
+    p.add_argument("--task-config", default=None, help='JSON object of task config overrides')
+    p.add_argument("--ppo-config", default=None, help='JSON object of PPO config overrides')
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.set_defaults(func=train_cmd)
+
+    e = sub.add_parser("eval", help="evaluate a trained run per robot")
+    e.add_argument("--run", required=True)
+    e.add_argument("--robots", required=True)
+    e.add_argument("--episodes", type=int, default=2)
+    e.add_argument("--deterministic", action="store_true", help="use the action mean")
+    e.add_argument("--task", default=None, help="evaluate on another task than the run's")
+    e.add_argument("--json", default=None, help="write the results here")
+    e.set_defaults(func=eval_cmd)
+
+
+def train_cmd(args) -> int:
+    from hyperpolicy.policies.base import from_dict
+    from hyperpolicy.rl.config import PPOConfig, TrainConfig
+    from hyperpolicy.rl.ppo import train
+
+    out = Path(args.out)
+    if args.resume:
+        cfg = TrainConfig.load(out / "config.json") if (out / "config.json").exists() else None
+        if cfg is None:
+            raise CLIError(f"--resume: {out} holds no run (no config.json)")
+    else:
+        overrides = _json_arg(args.policy_config, "--policy-config")
+        for flag in ("fa", "hn"):
+            if getattr(args, flag) is not None:
+                if args.policy != "modumorph":
+                    raise CLIError(f"--{flag} applies to --policy modumorph only")
+                overrides[flag] = getattr(args, flag) == "on"
+        ppo = {"total_steps": args.total_steps, "num_envs": args.num_envs, "rollout_steps": args.rollout_steps,
+               "target_kl": args.target_kl, **_json_arg(args.ppo_config, "--ppo-config")}
+        cfg = TrainConfig(policy=args.policy, task=args.task, robots=tuple(robot_files(args.robots)),
+                          seed=args.seed, preset=args.preset, policy_overrides=overrides,
+                          task_overrides=_json_arg(args.task_config, "--task-config"),
+                          ppo=from_dict(PPOConfig, ppo))
+    train(cfg, out, resume=args.resume)
+    print(f"run written to {out}")
+    return 0
+
+
+def eval_cmd(args) -> int:
+    from hyperpolicy.rl.evaluate import evaluate_policy, load_run
+    from hyperpolicy.utils.io import atomic_write_json
+
+    run = load_run(args.run)
+    robots = robot_files(args.robots)
+    res = evaluate_policy(run, robots, episodes=args.episodes, deterministic=args.deterministic, task=args.task)
+    width = max(len(n) for n in res["per_robot"])
+    for name, r in res["per_robot"].items():
+        print(f"{name:<{width}}  return {r['return']:9.1f} ± {r['return_std']:7.1f}   length {r['length']:6.0f}")
+    print(f"{'mean':<{width}}  return {res['mean_return']:9.1f}             length {res['mean_length']:6.0f}")
+    if args.json:
+        atomic_write_json(args.json, {"run": str(args.run), "robots": str(args.robots), **res})
+    return 0
