@@ -109,6 +109,8 @@ class TrainConfig:
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
         try:
-            return cls.from_dict(json.loads(Path(path).read_text()))
+            d = json.loads(Path(path).read_text())
+            d.pop("policy_config", None)  # derived (preset + overrides + env dims), stored for reference
+            return cls.from_dict(d)
         except (OSError, json.JSONDecodeError, TypeError, ValueError) as e:
             raise ValueError(f"{path}: invalid run config: {e}") from e

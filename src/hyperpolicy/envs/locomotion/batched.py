@@ -28,6 +28,7 @@ import traceback
 from collections.abc import Sequence
 from multiprocessing import shared_memory
 
+import mujoco
 import numpy as np
 
 from hyperpolicy.envs.locomotion.env import RobotAssets, RobotSim, load_robot
@@ -128,9 +129,13 @@ class _SlotGroup:
         context_bounds: ContextBounds | None,
         slots: Sequence[int],
         buf: dict[str, np.ndarray],
+        fixed_robots: Sequence[int] | None = None,
     ):
         self.morphs, self.task, self.config, self.bounds = list(morphs), task, config, context_bounds
         self.slots = list(slots)
+        # slot k always simulates pool robot fixed[k] (evaluation), instead of drawing with the weights
+        self.fixed = None if fixed_robots is None else [int(fixed_robots[i]) for i in self.slots]
+        self.reset_rng: list[dict | None] = [None] * len(self.slots)  # rng state before each episode's reset
         self.buf = buf
         self.obs_keys = _obs_keys(config)
         self.heightmap = config.heightmap
@@ -168,12 +173,24 @@ class _SlotGroup:
         cw = np.cumsum(weights)
         self.cum_weights = cw / cw[-1]
 
-    def _sample_robot(self, rng: np.random.Generator) -> int:
+    def _sample_robot(self, rng: np.random.Generator, k: int) -> int:
+        if self.fixed is not None:
+            return self.fixed[k]
         return int(min(np.searchsorted(self.cum_weights, rng.random(), side="right"), len(self.morphs) - 1))
 
     def _reset_slot(self, k: int) -> None:
-        rng, row = self.rngs[k], self.rows[k]
-        r = self._sample_robot(rng)
+        rng = self.rngs[k]
+        r = self._sample_robot(rng, k)
+        sim = self._ensure_sim(k, r)
+        self.reset_rng[k] = rng.bit_generator.state
+        sim.reset(rng)
+        self._observe(k)
+        self.ep_return[k] = 0.0
+        self.ep_length[k] = 0
+
+    def _ensure_sim(self, k: int, r: int) -> RobotSim:
+        """Slot k's simulator for pool robot r (a new one when the robot changes)."""
+        row = self.rows[k]
         sim = self.sims[k]
         if sim is None or self.robot[k] != r:
             # a new simulator: its own MjData (and its own MjModel copy when the terrain rewrites it);
@@ -189,10 +206,60 @@ class _SlotGroup:
             row[OBS_LIMB_MASK][:] = assets.limb_mask
             row[OBS_STATE_MASK][:] = assets.state_mask
             row[OBS_ACTION_MASK][:] = assets.action_mask
-        sim.reset(rng)
-        self._observe(k)
-        self.ep_return[k] = 0.0
-        self.ep_length[k] = 0
+        return sim
+
+    # ---- exact snapshots (PPO resume) ------------------------------------------------------------
+    def get_state(self) -> list[dict]:
+        """JSON-serialisable state of every slot: enough to continue bit-identically after set_state.
+
+        Terrain is not stored: it is regenerated from the rng state saved before the episode's reset.
+        Observations are stored as they are (MuJoCo's sensors of the last step are not recomputable
+        from the integration state alone).
+        """
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        out = []
+        for k, sim in enumerate(self.sims):
+            m, d = sim.model, sim.data
+            phys = np.empty(mujoco.mj_stateSize(m, spec))
+            mujoco.mj_getState(m, d, phys, spec)
+            row = self.rows[k]
+            out.append({
+                "robot": self.robot[k], "reset_rng": self.reset_rng[k], "rng": self.rngs[k].bit_generator.state,
+                "physics": phys.tolist(), "warnings": [int(w.number) for w in d.warning],
+                "t": sim.t, "xy": list(sim.xy), "prev_xy": list(sim.prev_xy), "init_height": sim.init_height,
+                "unstable": bool(sim.unstable), "ctrl_action": np.asarray(sim.ctrl_action).tolist(),
+                "task": {n: v.tolist() for n, v in vars(sim.task).items() if isinstance(v, np.ndarray)},
+                "ep_return": float(self.ep_return[k]), "ep_length": int(self.ep_length[k]),
+                "obs": {key: row[key].tolist() for key in (OBS_PROPRIO, OBS_HEIGHTMAP) if key in row},
+            })
+        return out
+
+    def set_state(self, states: list[dict]) -> None:
+        if len(states) != len(self.slots):
+            raise ValueError(f"env state: {len(states)} slots saved, this group has {len(self.slots)}")
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        if not self.rngs:
+            self.rngs = [np.random.default_rng(0) for _ in self.slots]
+        for k, st in enumerate(states):
+            sim = self._ensure_sim(k, int(st["robot"]))
+            rng = self.rngs[k]
+            rng.bit_generator.state = st["reset_rng"]
+            self.reset_rng[k] = st["reset_rng"]
+            sim.reset(rng)  # regenerates this episode's terrain exactly
+            m, d = sim.model, sim.data
+            mujoco.mj_setState(m, d, np.asarray(st["physics"], dtype=np.float64), spec)
+            for w, n in zip(d.warning, st["warnings"]):
+                w.number = n
+            sim.t, sim.xy, sim.prev_xy = int(st["t"]), tuple(st["xy"]), tuple(st["prev_xy"])
+            sim.init_height, sim.unstable = float(st["init_height"]), bool(st["unstable"])
+            sim.ctrl_action = np.asarray(st["ctrl_action"], dtype=np.float64)
+            for n, v in st["task"].items():
+                getattr(sim.task, n)[...] = np.asarray(v)
+            row = self.rows[k]
+            for key, v in st["obs"].items():
+                row[key][...] = np.asarray(v, dtype=row[key].dtype)
+            self.ep_return[k], self.ep_length[k] = float(st["ep_return"]), int(st["ep_length"])
+            rng.bit_generator.state = st["rng"]
 
     def _observe(self, k: int) -> None:
         sim, row = self.sims[k], self.rows[k]
@@ -248,10 +315,10 @@ class _SlotGroup:
             self._reset_slot(k)
 
 
-def _worker_main(conn, shm_name: str, spec, morphs, task, config, bounds, slots) -> None:
+def _worker_main(conn, shm_name: str, spec, morphs, task, config, bounds, slots, fixed_robots) -> None:
     shm = shared_memory.SharedMemory(name=shm_name)
     try:
-        group = _SlotGroup(morphs, task, config, bounds, slots, _views(shm.buf, spec))
+        group = _SlotGroup(morphs, task, config, bounds, slots, _views(shm.buf, spec), fixed_robots)
         conn.send(("ok", None))
         while True:
             cmd, arg = conn.recv()
@@ -262,6 +329,11 @@ def _worker_main(conn, shm_name: str, spec, morphs, task, config, bounds, slots)
                     group.reset(arg)
                 elif cmd == "weights":
                     group.set_weights(arg)
+                elif cmd == "get_state":
+                    conn.send(("ok", group.get_state()))
+                    continue
+                elif cmd == "set_state":
+                    group.set_state(arg)
                 elif cmd == "close":
                     conn.send(("ok", None))
                     break
@@ -302,6 +374,7 @@ class BatchedLocomotionEnv:
         num_workers: int | None = None,
         context_bounds: ContextBounds | None = None,
         start_method: str = "spawn",
+        fixed_robots: Sequence[int] | None = None,
         **overrides,
     ):
         if num_envs < 1:
@@ -314,6 +387,12 @@ class BatchedLocomotionEnv:
         for m in self.morphs:
             check_padding(m, self.config.max_limbs, self.config.max_joints)
         self.num_envs, self.pool_size = num_envs, len(self.morphs)
+        if fixed_robots is not None:
+            fixed_robots = [int(r) for r in fixed_robots]
+            if len(fixed_robots) != num_envs or not all(0 <= r < self.pool_size for r in fixed_robots):
+                raise ValueError(f"fixed_robots: expected {num_envs} pool indices in [0, {self.pool_size}), "
+                                 f"got {fixed_robots}")
+        self.fixed_robots = fixed_robots
         self.reward_terms = get_task(task).reward_terms
         self.obs_keys = _obs_keys(self.config)
         L, J = self.config.max_limbs, self.config.max_joints
@@ -327,7 +406,7 @@ class BatchedLocomotionEnv:
         if self.num_workers == 0:
             self._buf = {k: np.zeros(s, d) for k, (s, d) in self._spec.items()}
             self._group = _SlotGroup(
-                self.morphs, task, self.config, context_bounds, range(num_envs), self._buf
+                self.morphs, task, self.config, context_bounds, range(num_envs), self._buf, fixed_robots
             )
         else:
             self._shm = shared_memory.SharedMemory(create=True, size=_spec_nbytes(self._spec))
@@ -349,6 +428,7 @@ class BatchedLocomotionEnv:
                             self.config,
                             context_bounds,
                             part.tolist(),
+                            fixed_robots,
                         ),
                     )
                     p.start()
@@ -362,8 +442,8 @@ class BatchedLocomotionEnv:
         self._seeded = False
 
     # ---- worker plumbing ------------------------------------------------------------------------
-    def _gather(self) -> None:
-        errors = []
+    def _gather(self) -> list:
+        errors, replies = [], []
         for i, c in enumerate(self._conns):
             try:
                 while not c.poll(1.0):  # a worker that died before answering must not hang us
@@ -374,18 +454,65 @@ class BatchedLocomotionEnv:
                 status, msg = "error", f"worker {i} exited (exit code {self._procs[i].exitcode})"
             if status != "ok":
                 errors.append(msg)
+            replies.append(msg)
         if errors:
             raise RuntimeError("locomotion worker failed:\n" + "\n".join(errors))
+        return replies
 
-    def _broadcast(self, cmd: str, args: Sequence | None = None) -> None:
+    def _broadcast(self, cmd: str, args: Sequence | None = None) -> list:
         for i, c in enumerate(self._conns):
             c.send((cmd, args[i] if args is not None else None))
-        self._gather()
+        return self._gather()
 
     # ---- API ------------------------------------------------------------------------------------
     @property
     def robot_names(self) -> list[str]:
         return [m.name for m in self.morphs]
+
+    @property
+    def state_dim(self) -> int:
+        return state_dim(self.config.max_joints)
+
+    @property
+    def context_dim(self) -> int:
+        return context_dim(self.config.max_joints)
+
+    @property
+    def heightmap_dim(self) -> int:
+        return HEIGHTMAP_SIZE if self.config.heightmap else 0
+
+    def observation_shape(self, key: str) -> tuple[int, ...]:
+        """Per-env shape of observation ``key`` (without the leading N)."""
+        return tuple(self._spec[key][0][1:])
+
+    def current_observation(self) -> dict[str, np.ndarray]:
+        """The observation batch of the current step (a copy)."""
+        return self._obs()
+
+    def get_state(self) -> dict:
+        """A JSON-serialisable snapshot (physics, rngs, episode counters, sampling weights, current
+        observations) from which :meth:`set_state` continues bit-identically. Used by PPO resume."""
+        if not self._seeded:
+            raise RuntimeError("call reset() before get_state()")
+        if self.num_workers == 0:
+            slots = self._group.get_state()
+        else:
+            slots = [st for part in self._broadcast("get_state") for st in part]
+        return {"slots": slots, "weights": self.weights.tolist(), "num_envs": self.num_envs,
+                "pool": self.robot_names}
+
+    def set_state(self, state: dict) -> None:
+        if state.get("num_envs") != self.num_envs or state.get("pool") != self.robot_names:
+            raise ValueError("env state was saved for another env (different num_envs or robot pool)")
+        self.set_sampling_weights(state["weights"])
+        slots = state["slots"]
+        if self.num_workers == 0:
+            self._group.set_state(slots)
+        else:
+            parts = np.array_split(np.arange(self.num_envs), self.num_workers)
+            self._broadcast("set_state", [[slots[i] for i in p] for p in parts])
+        self._buf["robot"][:] = [st["robot"] for st in slots]
+        self._seeded = True
 
     def set_sampling_weights(self, weights: Sequence[float]) -> None:
         """Weights over the robot pool (P,), >= 0, not all 0; used at every following episode reset."""

@@ -1,0 +1,98 @@
+"""Load a trained run and evaluate it per robot.
+
+``load_run(RUN)`` rebuilds the policy from ``RUN/config.json`` and the last checkpoint (never from
+flags) together with its frozen observation normaliser; ``evaluate_policy`` runs ``episodes``
+episodes of every robot at once in one batched env (env slot -> fixed robot) and reports per-robot
+and mean return and episode length.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
+from hyperpolicy.envs.locomotion.keys import OBS_PROPRIO, OBS_STATE_MASK
+from hyperpolicy.envs.normalizer import RunningNormalizer
+from hyperpolicy.policies import build_policy
+from hyperpolicy.policies.base import ActorCritic, from_dict
+from hyperpolicy.rl.checkpoint import CheckpointError, load_checkpoint, load_model_weights
+from hyperpolicy.rl.config import TrainConfig
+
+
+@dataclass
+class LoadedRun:
+    config: TrainConfig
+    policy: ActorCritic
+    obs_norm: RunningNormalizer | None
+    path: Path
+    iteration: int
+
+    def normalize(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if self.obs_norm is None:
+            return obs
+        return {**obs, OBS_PROPRIO: self.obs_norm.normalize(obs[OBS_PROPRIO], obs[OBS_STATE_MASK]).astype(np.float32)}
+
+
+def load_run(run: str | Path) -> LoadedRun:
+    run = Path(run)
+    cfg_path = run / "config.json"
+    if not cfg_path.exists():
+        raise CheckpointError(f"{cfg_path}: not a training run (no config.json)")
+    raw = json.loads(cfg_path.read_text())
+    policy_cfg_dict = raw.pop("policy_config", None)
+    cfg = TrainConfig.from_dict(raw)
+    if policy_cfg_dict is None:
+        raise CheckpointError(f"{cfg_path}: missing 'policy_config'")
+    from hyperpolicy.policies import POLICIES
+
+    pcfg_dict = {k: tuple(v) if isinstance(v, list) else v for k, v in policy_cfg_dict.items()}
+    policy = build_policy(cfg.policy, from_dict(POLICIES[cfg.policy].config_cls, pcfg_dict))
+    ckpt = load_checkpoint(run)
+    load_model_weights(policy, ckpt["model"], str(ckpt["path"]))
+    policy.eval()
+    norm = None
+    if cfg.ppo.normalize_obs:
+        norm = RunningNormalizer(tuple(ckpt["extra"]["obs/mean"].shape), clip=10.0)
+        norm.load_state_dict({k[4:]: v.numpy() for k, v in ckpt["extra"].items() if k.startswith("obs/")})
+    return LoadedRun(cfg, policy, norm, run, int(ckpt["state"]["iteration"]))
+
+
+@torch.no_grad()
+def evaluate_policy(run: LoadedRun, robots: list, episodes: int = 1, deterministic: bool = True,
+                    task: str | None = None, task_overrides: dict | None = None, seed: int = 12345,
+                    names: list[str] | None = None) -> dict[str, Any]:
+    """Returns {"per_robot": {name: {"return", "return_std", "length"}}, "mean_return", "mean_length"}."""
+    cfg = run.config
+    assign = [r for r in range(len(robots)) for _ in range(episodes)]
+    env = BatchedLocomotionEnv(robots, num_envs=len(assign), task=task or cfg.task,
+                               config={**cfg.task_overrides, **(task_overrides or {})},
+                               num_workers=cfg.ppo.num_workers, fixed_robots=assign)
+    try:
+        names = names or env.robot_names
+        obs, _ = env.reset(seed=seed)
+        returns = np.full(len(assign), np.nan)
+        lengths = np.zeros(len(assign), np.int64)
+        gen = torch.Generator().manual_seed(seed)
+        while np.isnan(returns).any():
+            o = {k: torch.from_numpy(v) for k, v in run.normalize(obs).items()}
+            actions, _, _ = run.policy.act(o, deterministic=deterministic, generator=gen)
+            obs, _, _, _, info = env.step(actions.numpy())
+            first = info["done"] & np.isnan(returns)
+            returns[first] = info["episode_return"][first]
+            lengths[first] = info["episode_length"][first]
+    finally:
+        env.close()
+    per_robot = {}
+    for r, name in enumerate(names):
+        sel = np.array(assign) == r
+        per_robot[name] = {"return": float(returns[sel].mean()), "return_std": float(returns[sel].std()),
+                           "length": float(lengths[sel].mean())}
+    return {"per_robot": per_robot, "mean_return": float(np.mean([v["return"] for v in per_robot.values()])),
+            "mean_length": float(np.mean([v["length"] for v in per_robot.values()])),
+            "episodes_per_robot": episodes, "deterministic": deterministic, "iteration": run.iteration}
