@@ -54,7 +54,8 @@ def test_set_state_refuses_another_env(unimal_files):
 
 def test_fixed_robots_assign_each_slot(unimal_files):
     robots = [str(f) for f in unimal_files[:3]]
-    with BatchedLocomotionEnv(robots, 4, "flat", {"episode_length": 5}, num_workers=0, fixed_robots=[2, 0, 1, 2]) as env:
+    fixed = [2, 0, 1, 2]
+    with BatchedLocomotionEnv(robots, 4, "flat", {"episode_length": 5}, num_workers=0, fixed_robots=fixed) as env:
         _, info = env.reset(seed=0)
         assert info["robot_index"].tolist() == [2, 0, 1, 2]
         for _ in range(12):  # across auto-resets the assignment holds

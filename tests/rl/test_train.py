@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -111,7 +112,7 @@ def test_every_policy_trains_through_the_cli(policy, robots, tmp_path, capsys):
     if policy != "mlp":
         (tmp_path / "pool" / "xml").mkdir(parents=True)
         for r in robots:
-            (tmp_path / "pool" / "xml" / r.split("/")[-1]).write_text(open(r).read())
+            (tmp_path / "pool" / "xml" / r.split("/")[-1]).write_text(Path(r).read_text())
     pc = json.dumps({"hidden": [32]} if policy in ("mlp", "multi_robot_mlp") else TINY)
     rc = main(["train", "--policy", policy, "--robots", robot_arg, "--total-steps", "32", "--num-envs", "2",
                "--rollout-steps", "16", "--policy-config", pc, "--task-config", '{"episode_length": 20}',
