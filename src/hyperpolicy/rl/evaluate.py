@@ -19,6 +19,7 @@ import torch
 from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
 from hyperpolicy.envs.locomotion.keys import OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.envs.normalizer import RunningNormalizer
+from hyperpolicy.morphology.features import ContextBounds
 from hyperpolicy.policies import build_policy
 from hyperpolicy.policies.base import ActorCritic, from_dict
 from hyperpolicy.rl.checkpoint import CheckpointError, load_checkpoint, load_model_weights
@@ -30,6 +31,7 @@ class LoadedRun:
     config: TrainConfig
     policy: ActorCritic
     obs_norm: RunningNormalizer | None
+    bounds: ContextBounds
     path: Path
     iteration: int
 
@@ -60,7 +62,8 @@ def load_run(run: str | Path) -> LoadedRun:
     if cfg.ppo.normalize_obs:
         norm = RunningNormalizer(tuple(ckpt["extra"]["obs/mean"].shape), clip=10.0)
         norm.load_state_dict({k[4:]: v.numpy() for k, v in ckpt["extra"].items() if k.startswith("obs/")})
-    return LoadedRun(cfg, policy, norm, run, int(ckpt["state"]["iteration"]))
+    bounds = ContextBounds.load(run / "context_bounds.json")
+    return LoadedRun(cfg, policy, norm, bounds, run, int(ckpt["state"]["iteration"]))
 
 
 @torch.no_grad()
@@ -72,7 +75,7 @@ def evaluate_policy(run: LoadedRun, robots: list, episodes: int = 1, determinist
     assign = [r for r in range(len(robots)) for _ in range(episodes)]
     env = BatchedLocomotionEnv(robots, num_envs=len(assign), task=task or cfg.task,
                                config={**cfg.task_overrides, **(task_overrides or {})},
-                               num_workers=cfg.ppo.num_workers, fixed_robots=assign)
+                               num_workers=cfg.ppo.num_workers, fixed_robots=assign, context_bounds=run.bounds)
     try:
         names = names or env.robot_names
         obs, _ = env.reset(seed=seed)

@@ -22,8 +22,11 @@ import numpy as np
 import torch
 
 from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
+from hyperpolicy.envs.locomotion.env import load_robot
+from hyperpolicy.envs.locomotion.tasks import make_config
 from hyperpolicy.envs.locomotion.keys import OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.envs.normalizer import RunningNormalizer
+from hyperpolicy.morphology.features import ContextBounds
 from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.policies.base import ActorCritic
 from hyperpolicy.rl.checkpoint import (
@@ -64,9 +67,18 @@ def policy_config_for(cfg: TrainConfig, env: BatchedLocomotionEnv):
     return make_policy_config(cfg.policy, cfg.preset, **{**dims, **cfg.policy_overrides})
 
 
-def make_env(cfg: TrainConfig, num_envs: int | None = None, robots=None, **kw) -> BatchedLocomotionEnv:
+def fit_context_bounds(cfg: TrainConfig) -> ContextBounds:
+    """Context bounds of the training robots: every env of the run (and its zero-shot evaluations)
+    scales morphology context with these."""
+    task_cfg = make_config(cfg.task, cfg.task_overrides)
+    return ContextBounds.fit([load_robot(r) for r in cfg.robots], task_cfg.max_joints, task_cfg.absolute_pos)
+
+
+def make_env(cfg: TrainConfig, bounds: ContextBounds, num_envs: int | None = None, robots=None,
+             **kw) -> BatchedLocomotionEnv:
     return BatchedLocomotionEnv(list(robots or cfg.robots), num_envs or cfg.ppo.num_envs, cfg.task,
-                                cfg.task_overrides, num_workers=kw.pop("num_workers", cfg.ppo.num_workers), **kw)
+                                cfg.task_overrides, num_workers=kw.pop("num_workers", cfg.ppo.num_workers),
+                                context_bounds=bounds, **kw)
 
 
 def to_torch(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
@@ -100,7 +112,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
     elif (out / "config.json").exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     torch.manual_seed(cfg.seed)
-    env = make_env(cfg)
+    bounds = ContextBounds.load(out / "context_bounds.json") if resume else fit_context_bounds(cfg)
+    env = make_env(cfg, bounds)
     policy: ActorCritic = build_policy(cfg.policy, policy_config_for(cfg, env))
     optimizer = torch.optim.Adam(policy.parameters(), lr=p.lr, eps=p.adam_eps)
     obs_norm = RunningNormalizer(env.observation_shape(OBS_PROPRIO), clip=10.0)
@@ -128,6 +141,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
         log(f"resumed {out} at iteration {start_it} ({global_step} steps)")
     else:
         out.mkdir(parents=True, exist_ok=True)
+        bounds.save(out / "context_bounds.json")
         atomic_write_json(out / "config.json", {**cfg.to_dict(), "policy_config": policy.config.to_dict()})
     writer = SummaryWriter(str(out / "tb"), purge_step=global_step if resume else None)
     n_params = sum(x.numel() for x in policy.parameters())

@@ -20,8 +20,34 @@ def _has_lib(name: str) -> bool:
     return ctypes.util.find_library(name) is not None
 
 
+def _bind_gl_context(backend: str) -> None:
+    """Make ``mujoco.Renderer`` use ``backend``'s GL context.
+
+    ``import mujoco`` binds ``mujoco.gl_context.GLContext`` from ``MUJOCO_GL`` once; when mujoco was
+    imported before the variable was set (the usual case: the morphology code imports it), the
+    Renderer would try GLFW (needs a display) and fail. Rebind it as MuJoCo would have.
+    """
+    import importlib
+    import sys
+
+    if "mujoco" not in sys.modules:
+        return  # mujoco will read MUJOCO_GL itself when imported
+    module = {"egl": "mujoco.egl", "osmesa": "mujoco.osmesa"}.get(backend)
+    if module is None:
+        return
+    from mujoco import gl_context
+
+    try:
+        cls = importlib.import_module(module).GLContext
+    except Exception as e:  # missing libEGL / libOSMesa, or PyOpenGL already bound to another platform
+        raise RenderUnavailable(f"MUJOCO_GL={backend}: cannot load its GL context ({type(e).__name__}: {e})") from e
+    if gl_context.GLContext is not cls:
+        gl_context.GLContext = cls
+
+
 def ensure_gl_backend() -> str:
-    """Set ``MUJOCO_GL`` (and ``PYOPENGL_PLATFORM``) if unset; return the backend in use."""
+    """Set ``MUJOCO_GL`` (and ``PYOPENGL_PLATFORM``) if unset, bind MuJoCo's renderer to it, and
+    return the backend in use."""
     backend = os.environ.get("MUJOCO_GL")
     if not backend:
         if _has_lib("EGL"):
@@ -34,7 +60,9 @@ def ensure_gl_backend() -> str:
                 "(EGL) or libosmesa6 (OSMesa), or set MUJOCO_GL"
             )
         os.environ["MUJOCO_GL"] = backend
-    os.environ.setdefault("PYOPENGL_PLATFORM", backend if backend in ("egl", "osmesa") else "")
+    if backend in ("egl", "osmesa"):
+        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+    _bind_gl_context(backend)
     return backend
 
 

@@ -320,16 +320,38 @@ class LocomotionEnv(gym.Env):
         return self.sim.observation(), reward, terminated, truncated, self._info(terms)
 
     def render(self):
+        """(H, W, 3) uint8 frame from the ``track`` camera (follows the robot's centre of mass), or None
+        unless ``render_mode="rgb_array"``. ``render_size`` is (H, W); the offscreen framebuffer is
+        enlarged to fit it. Raises :class:`hyperpolicy.utils.gl.RenderUnavailable` without OpenGL."""
         if self.render_mode != "rgb_array":
             return None
         if self._renderer is None:
             from hyperpolicy.utils.gl import ensure_gl_backend, fast_render_settings
 
             ensure_gl_backend()
-            fast_render_settings(self.model)
-            self._renderer = mujoco.Renderer(self.model, *self.render_size)
+            m = self.model
+            fast_render_settings(m)
+            h, w = self.render_size
+            m.vis.global_.offheight = max(int(m.vis.global_.offheight), int(h))
+            m.vis.global_.offwidth = max(int(m.vis.global_.offwidth), int(w))
+            self._renderer = mujoco.Renderer(m, h, w)
+            # heightfields are uploaded to the GL context once; remember what was uploaded
+            self._hfield_uploaded = m.hfield_data.copy()
+        self._sync_hfields()
         self._renderer.update_scene(self.data, camera="track")
         return self._renderer.render()
+
+    def _sync_hfields(self) -> None:
+        """Re-upload the terrain heightfield after reset() redrew it in ``model.hfield_data``
+        (the GL context otherwise keeps showing the first episode's terrain)."""
+        m = self.model
+        if m.nhfield == 0 or np.array_equal(m.hfield_data, self._hfield_uploaded):
+            return
+        r = self._renderer
+        r._gl_context.make_current()  # mujoco.Renderer keeps its contexts private; stable since 2.3
+        for i in range(m.nhfield):
+            mujoco.mjr_uploadHField(m, r._mjr_context, i)
+        self._hfield_uploaded[...] = m.hfield_data
 
     def close(self):
         if self._renderer is not None:

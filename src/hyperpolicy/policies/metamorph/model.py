@@ -92,7 +92,7 @@ class TransformerLimbNet(LimbNetwork):
     """
 
     def __init__(self, cfg: MetaMorphConfig, out_dim: int, hn: bool = False, fa: bool = False,
-                 hn_hidden: int = 128, fa_hidden: int = 128):
+                 hn_hidden: int = 128, fa_hidden: int = 128, hn_context_norm: bool = False):
         super().__init__()
         self.cfg, self.out_dim, self.hn, self.fa = cfg, out_dim, hn, fa
         d, token_dim = cfg.d_model, cfg.state_dim + cfg.context_dim
@@ -104,7 +104,7 @@ class TransformerLimbNet(LimbNetwork):
                 "embed.bias": ParamSpec((d,), "linear_bias", fan_in=token_dim),
                 "decoder.weight": ParamSpec((out_dim, self.dec_in)),
                 "decoder.bias": ParamSpec((out_dim,), "linear_bias", fan_in=self.dec_in),
-            }, bias_hyperinit=True)
+            }, bias_hyperinit=True, normalize_context=hn_context_norm)
         else:
             self.embed = nn.Linear(token_dim, d)
             self.decoder = nn.Linear(self.dec_in, out_dim)

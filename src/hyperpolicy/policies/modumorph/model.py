@@ -28,6 +28,10 @@ class ModuMorphConfig(MetaMorphStarConfig):
     """Width of the HN context encoder (2 layers)."""
     fa_hidden: int = 128
     """Width of the FA context encoder (3 layers)."""
+    hn_context_norm: bool = True
+    """Divide the HN context embedding by sqrt(hn_hidden) before the heads. Without it, Adam moves
+    every generated weight by ~lr x sum|e| (about 60x the step of a shared weight) and the first
+    update already exceeds the KL early-stopping threshold (measured: docs/design.md)."""
 
     def __post_init__(self):
         super().__post_init__()
@@ -37,7 +41,8 @@ class ModuMorphConfig(MetaMorphStarConfig):
 
 def build_modumorph(cfg: ModuMorphConfig) -> ActorCritic:
     def net(out_dim):
-        return TransformerLimbNet(cfg, out_dim, hn=cfg.hn, fa=cfg.fa, hn_hidden=cfg.hn_hidden, fa_hidden=cfg.fa_hidden)
+        return TransformerLimbNet(cfg, out_dim, hn=cfg.hn, fa=cfg.fa, hn_hidden=cfg.hn_hidden, fa_hidden=cfg.fa_hidden,
+                                  hn_context_norm=cfg.hn_context_norm)
 
     return ActorCritic(cfg, net(cfg.max_joints), net(1))
 
