@@ -1,25 +1,22 @@
-"""``hyperpolicy bench``: throughput benchmarks (``env``, ``data``).
+"""``hyperpolicy bench``: benchmarks (``env``, ``data``, ``modumorph``).
 
 Each benchmark module under :mod:`hyperpolicy.bench` adds its own subcommand with
-``register(bench_subparsers)``; a module that is not installed yet is skipped.
+``register(bench_subparsers)``.
 """
 
 from __future__ import annotations
 
 import importlib
-import importlib.util
 
-BENCH_MODULES = ("hyperpolicy.bench.env", "hyperpolicy.bench.data")
+BENCH_MODULES = ("hyperpolicy.bench.env", "hyperpolicy.bench.data", "hyperpolicy.bench.modumorph")
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "bench",
-        help="throughput benchmarks (env, data)",
-        description="Throughput benchmarks; results are JSON (+ Markdown/PNG for docs).",
+        help="benchmarks (env, data, modumorph)",
+        description="Benchmarks; results are JSON (+ Markdown/PNG for docs).",
     )
     sub = p.add_subparsers(dest="bench", metavar="BENCHMARK", required=True)
     for name in BENCH_MODULES:
-        if importlib.util.find_spec(name) is None:
-            continue
         importlib.import_module(name).register(sub)
