@@ -134,3 +134,27 @@ def test_cli_rejects_bad_flags(robots, tmp_path, capsys):
     assert main(["train", "--policy", "mlp", "--robots", robots[0], "--ppo-config", '{"epochz": 1}',
                  "--out", str(tmp_path / "r")]) == 2
     assert "unknown config keys" in capsys.readouterr().err
+
+
+def test_thesis_ppo_preset_matches_the_reference():
+    from hyperpolicy.rl.config import PPO_PRESETS
+
+    flat, vt = PPO_PRESETS["thesis"]("flat"), PPO_PRESETS["thesis"]("variable_terrain")
+    assert (flat.num_envs, flat.rollout_steps, flat.epochs, flat.minibatch_size) == (32, 2560, 8, 5120)
+    assert flat.batch_size == 81_920 and flat.total_steps == 100_000_000 and flat.target_kl == 0.05
+    assert vt.total_steps == 200_000_000 and vt.target_kl == 0.03
+
+
+@pytest.mark.slow
+def test_learning_a_small_robot_on_flat_improves_its_return(unimal_files, tmp_path):
+    """PPO must clearly beat the untrained policy: threshold stated below, budget ~3 min on 2 cores."""
+    robot = [str(unimal_files[0])]
+    cfg = TrainConfig(policy="mlp", task="flat", robots=tuple(robot), seed=0, policy_overrides={"hidden": (64, 64)},
+                      task_overrides={"episode_length": 200},
+                      ppo=PPOConfig(total_steps=60 * 8 * 128, num_envs=8, rollout_steps=128, epochs=4,
+                                    minibatch_size=256, checkpoint_every=1, keep_checkpoints=100, num_workers=0))
+    run = train(cfg, tmp_path / "run", log=lambda s: None)
+    first = evaluate_policy(load_run(run, checkpoint="iter_000001"), robot, episodes=4)["mean_return"]
+    last = evaluate_policy(load_run(run), robot, episodes=4)["mean_return"]
+    # threshold: +20 return over 200 steps (0.1 m/s more forward speed than after one iteration)
+    assert last > first + 20.0, (first, last)

@@ -41,11 +41,14 @@ def register(sub) -> None:
     p.add_argument("--task", choices=list_tasks(), default="flat")
     p.add_argument("--robots", required=True, help="robot set dir (xml/ + metadata/), folder of XMLs or a file")
     p.add_argument("--preset", choices=PRESETS, default="cpu", help="model size preset (default %(default)s)")
-    p.add_argument("--total-steps", type=int, default=200_000)
-    p.add_argument("--num-envs", type=int, default=16)
-    p.add_argument("--rollout-steps", type=int, default=128)
+    p.add_argument("--ppo-preset", choices=("cpu", "thesis"), default=None,
+                   help="PPO schedule: 'thesis' = the reference run for the task (32 x 2560 steps per iteration, "
+                        "100M/200M steps; for GPU machines), 'cpu' = sized for 2 cores (default: --preset)")
+    p.add_argument("--total-steps", type=int, default=None, help="env steps (default: the PPO preset's)")
+    p.add_argument("--num-envs", type=int, default=None)
+    p.add_argument("--rollout-steps", type=int, default=None)
     p.add_argument("--target-kl", type=float, default=None,
-                   help="KL early stopping threshold (MetaMorph*/ModuMorph: 0.05 flat, 0.03 others)")
+                   help="KL early stopping threshold (preset: 0.05 flat, 0.03 others; MLPs: none)")
     p.add_argument("--fa", choices=("on", "off"), default=None, help="ModuMorph fixed attention")
     p.add_argument("--hn", choices=("on", "off"), default=None, help="ModuMorph hypernetwork layers")
     p.add_argument("--policy-config", default=None, help='JSON object of policy config overrides')
@@ -68,7 +71,7 @@ def register(sub) -> None:
 
 def train_cmd(args) -> int:
     from hyperpolicy.policies.base import from_dict
-    from hyperpolicy.rl.config import PPOConfig, TrainConfig
+    from hyperpolicy.rl.config import PPO_PRESETS, PPOConfig, TrainConfig
     from hyperpolicy.rl.ppo import train
 
     out = Path(args.out)
@@ -83,8 +86,13 @@ def train_cmd(args) -> int:
                 if args.policy != "modumorph":
                     raise CLIError(f"--{flag} applies to --policy modumorph only")
                 overrides[flag] = getattr(args, flag) == "on"
-        ppo = {"total_steps": args.total_steps, "num_envs": args.num_envs, "rollout_steps": args.rollout_steps,
-               "target_kl": args.target_kl, **_json_arg(args.ppo_config, "--ppo-config")}
+        base = PPO_PRESETS[args.ppo_preset or args.preset](args.task).__dict__
+        if args.policy in ("mlp", "multi_robot_mlp"):
+            base = {**base, "target_kl": None}  # KL early stopping is part of MetaMorph*/ModuMorph
+        flags = {"total_steps": args.total_steps, "num_envs": args.num_envs, "rollout_steps": args.rollout_steps,
+                 "target_kl": args.target_kl}
+        ppo = {**base, **{k: v for k, v in flags.items() if v is not None},
+               **_json_arg(args.ppo_config, "--ppo-config")}
         cfg = TrainConfig(policy=args.policy, task=args.task, robots=tuple(robot_files(args.robots)),
                           seed=args.seed, preset=args.preset, policy_overrides=overrides,
                           task_overrides=_json_arg(args.task_config, "--task-config"),

@@ -73,6 +73,25 @@ class PPOConfig:
         return max(1, self.total_steps // self.batch_size)
 
 
+def thesis_ppo(task: str) -> PPOConfig:
+    """The thesis-scale PPO run for ``task`` (REFERENCE section 4): 32 envs x 2560 steps per iteration,
+    8 epochs, minibatch 5120, KL stop 0.05 (flat) / 0.03 (others), 100M steps (flat, incline,
+    exploration) or 200M (variable_terrain, obstacles). Meant for GPU machines; use with
+    ``--preset thesis`` (d 128, 5 layers, 2 heads, feed-forward 1024)."""
+    long = task in ("variable_terrain", "obstacles")
+    return PPOConfig(total_steps=200_000_000 if long else 100_000_000, num_envs=32, rollout_steps=2560, epochs=8,
+                     minibatch_size=5120, warmup_iters=5, target_kl=0.05 if task == "flat" else 0.03,
+                     checkpoint_every=25)
+
+
+def cpu_ppo(task: str) -> PPOConfig:
+    """The default run sized for a 2-core CPU (about 300 env steps/s for the ``cpu`` Transformer)."""
+    return PPOConfig(target_kl=0.05 if task == "flat" else 0.03, epochs=4)
+
+
+PPO_PRESETS = {"cpu": cpu_ppo, "thesis": thesis_ppo}
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything that defines a PPO run; saved as ``RUN/config.json``."""

@@ -41,7 +41,8 @@ class LoadedRun:
         return {**obs, OBS_PROPRIO: self.obs_norm.normalize(obs[OBS_PROPRIO], obs[OBS_STATE_MASK]).astype(np.float32)}
 
 
-def load_run(run: str | Path) -> LoadedRun:
+def load_run(run: str | Path, checkpoint: str | None = None) -> LoadedRun:
+    """The run's policy from its last checkpoint, or from ``RUN/checkpoints/<checkpoint>``."""
     run = Path(run)
     cfg_path = run / "config.json"
     if not cfg_path.exists():
@@ -55,7 +56,7 @@ def load_run(run: str | Path) -> LoadedRun:
 
     pcfg_dict = {k: tuple(v) if isinstance(v, list) else v for k, v in policy_cfg_dict.items()}
     policy = build_policy(cfg.policy, from_dict(POLICIES[cfg.policy].config_cls, pcfg_dict))
-    ckpt = load_checkpoint(run)
+    ckpt = load_checkpoint(run if checkpoint is None else run / "checkpoints" / checkpoint)
     load_model_weights(policy, ckpt["model"], str(ckpt["path"]))
     policy.eval()
     norm = None

@@ -74,17 +74,9 @@ class RobotAssets:
             morph, self.model, config.max_limbs, config.max_joints, config.absolute_pos
         )
         self.sensor_slice = state_sensor_slice(self.model, morph)
-        # joint part of the state: flat (L * S) index of each real joint's qpos_norm (qvel follows it)
+        # joint part of the state: the extractor's flat (L * S) indices and qpos normalisation
         ex = self.extractor
-        S, J = ex.S, config.max_joints
-        self.qpos_idx = (ex.slot // J) * S + 13 + 2 * (ex.slot % J)
-        joints = [j for limb in morph.limbs for j in limb.joints]
-        lo = np.array([j.range[0] for j in joints])
-        span = np.array([j.range[1] - j.range[0] for j in joints])
-        limited = np.array([j.limited and j.range[1] > j.range[0] for j in joints], bool)
-        # qpos_norm = q * qscale + qoffset: 2 (q - lo) / span - 1 for limited joints, q / pi otherwise
-        self.qscale = np.where(limited, 2.0 / np.where(limited, span, 1.0), 1.0 / np.pi)
-        self.qoffset = np.where(limited, -2.0 * lo / np.where(limited, span, 1.0) - 1.0, 0.0)
+        self.qpos_idx, self.qscale, self.qoffset = ex.qpos_idx, ex.qscale, ex.qoffset
         mk = self.extractor.masks
         raw = self.extractor.raw_context
         ctx = context_bounds.scale(raw, mk.context) if context_bounds is not None else raw
