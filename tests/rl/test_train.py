@@ -40,9 +40,10 @@ def _weights(run):
 
 
 def test_train_writes_checkpoints_logs_and_evaluates(robots, tmp_path):
-    run = train(tiny_config(robots), tmp_path / "run", log=lambda s: None)
+    run = train(tiny_config(robots, eval_every=2), tmp_path / "run", log=lambda s: None)
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [1, 2, 3]
+    assert "eval_mean_return" in rows[1] and "eval_mean_return" not in rows[0]
     assert all(r["steps_per_s"] > 0 and math.isfinite(r["kl"]) for r in rows)
     assert any(r["episodes"] > 0 for r in rows), "20-step episodes must finish within 48 steps"
     assert (run / "checkpoints" / "last").read_text().strip() == "iter_000003"

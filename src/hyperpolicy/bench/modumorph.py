@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import platform
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -120,7 +120,8 @@ def run(args) -> int:
         results["methods"][method] = {"seeds": {}}
         for seed in range(args.seeds):
             t0 = time.perf_counter()
-            run_dir = _train(policy, overrides, sets["train"], seed, args.steps, args, work / "runs" / f"{method}_s{seed}")
+            run_dir = _train(policy, overrides, sets["train"], seed, args.steps, args,
+                             work / "runs" / f"{method}_s{seed}")
             t1 = time.perf_counter()
             ev = _evaluate(run_dir, sets, eval_sets)
             timings[f"{method}_s{seed}"] = {"train_s": t1 - t0, "eval_s": time.perf_counter() - t1}
@@ -154,7 +155,7 @@ def run(args) -> int:
     payload = {
         "command": "hyperpolicy bench modumorph " + " ".join(
             f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("func", "command", "bench")),
-        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": f"{platform.processor() or platform.machine()}, 2-core CPU, no GPU",
         "settings": {"task": "flat", "preset": args.preset, "steps_per_run": args.steps, "seeds": args.seeds,
                      "train_robots": len(sets["train"]), "test_robots": len(sets["test"]),

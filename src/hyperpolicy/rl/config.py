@@ -53,6 +53,8 @@ class PPOConfig:
     """Env worker processes (None: the batched env's measured default)."""
     checkpoint_every: int = 10
     """Iterations between checkpoints (the last iteration is always saved)."""
+    eval_every: int = 0
+    """Iterations between deterministic evaluations on the training robots (TensorBoard eval/); 0: off."""
     keep_checkpoints: int = 3
 
     def __post_init__(self):

@@ -5,6 +5,7 @@
     # UPDATE   GAE, then epochs x minibatches of clipped PPO with KL early stopping
     # LOG      one stdout line per iteration; TensorBoard train/, losses/
     # SAMPLE   balanced robot sampling: p(robot) ~ 1 / EMA(episode length) after the warm-up
+    # EVAL     every eval_every iterations: deterministic returns on the training robots (eval/)
     # SAVE     atomic checkpoint every few iterations and at the end
 
 Shapes: T rollout steps, N envs, L limbs, J joint slots, A = L*J actions, B minibatch.
@@ -252,11 +253,22 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
                 writer.add_scalar(f"train/{k}", row[k], global_step)
             for k in ("policy_loss", "value_loss", "kl", "clipfrac", "entropy"):
                 writer.add_scalar(f"losses/{k}", row[k], global_step)
-            with open(metrics_path, "a") as f:
-                f.write(json.dumps(row) + "\n")
             # --------------------------------------------------------------------------- SAMPLE
             if p.balanced_sampling and it + 1 >= p.balance_warmup_iters and not np.isnan(ep_len_ema).all():
                 env.set_sampling_weights(_balanced_weights(ep_len_ema))
+            # ----------------------------------------------------------------------------- EVAL
+            if p.eval_every and (it + 1) % p.eval_every == 0:
+                from hyperpolicy.rl.evaluate import LoadedRun, evaluate_policy
+
+                policy.eval()  # the next rollout sets the mode again
+                current = LoadedRun(cfg, policy, obs_norm if p.normalize_obs else None, bounds, out, it + 1)
+                ev = evaluate_policy(current, list(cfg.robots), episodes=1, deterministic=True)
+                writer.add_scalar("eval/mean_return", ev["mean_return"], global_step)
+                writer.add_scalar("eval/mean_length", ev["mean_length"], global_step)
+                row.update(eval_mean_return=ev["mean_return"], eval_mean_length=ev["mean_length"])
+                log(f"eval  it {it + 1}: mean return {ev['mean_return']:.1f}, length {ev['mean_length']:.0f}")
+            with open(metrics_path, "a") as f:
+                f.write(json.dumps(row) + "\n")
             # ----------------------------------------------------------------------------- SAVE
             if (it + 1) % p.checkpoint_every == 0 or it + 1 == end_it:
                 extra = {"ep_len_ema": ep_len_ema, "ret_running": ret_norm.ret, "torch_rng": torch_gen.get_state()}
