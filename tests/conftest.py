@@ -26,6 +26,15 @@ def find_unimal_dir() -> Path | None:
     return None
 
 
+def unimal_xml_files() -> list[str]:
+    """The UNIMAL robot files, for module-level constants (skips the module, with the reason, if absent)."""
+    d = find_unimal_dir()
+    if d is None:
+        pytest.skip("UNIMAL robots not found: set HYPERPOLICY_UNIMAL_DIR to a folder with xml/ and metadata/",
+                    allow_module_level=True)
+    return sorted(str(f) for f in (d / "xml").glob("*.xml"))
+
+
 @pytest.fixture(scope="session")
 def unimal_dir() -> Path:
     d = find_unimal_dir()

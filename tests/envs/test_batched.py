@@ -3,13 +3,13 @@ seeding, and the worker mode giving the same trajectories as the in-process mode
 
 from __future__ import annotations
 
-import glob
 import os
 
 import gymnasium
 import numpy as np
 import pytest
 
+from conftest import unimal_xml_files
 from hyperpolicy.envs.locomotion import (
     OBS_ACTION_MASK,
     OBS_CONTEXT,
@@ -22,7 +22,7 @@ from hyperpolicy.envs.locomotion import (
 from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
 from hyperpolicy.morphology.mjcf import from_mjcf
 
-UNIMAL = sorted(glob.glob("/work/shared/unimal/train/xml/*.xml"))
+UNIMAL = unimal_xml_files()
 HOPPER = os.path.join(os.path.dirname(gymnasium.__file__), "envs/mujoco/assets/hopper.xml")
 POOL = [UNIMAL[0], UNIMAL[10], UNIMAL[20], HOPPER, UNIMAL[30], UNIMAL[40]]  # P = 6 > N = 4
 

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import glob
 import json
 import os
 import shutil
 
+from conftest import unimal_xml_files
 from hyperpolicy.cli import main
 
-UNIMAL = sorted(glob.glob("/work/shared/unimal/train/xml/*.xml"))
+UNIMAL = unimal_xml_files()
 
 
 def test_bench_env_writes_json_markdown_and_plot(tmp_path):

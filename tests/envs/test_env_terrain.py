@@ -3,13 +3,13 @@ errors."""
 
 from __future__ import annotations
 
-import glob
 import math
 
 import mujoco
 import numpy as np
 import pytest
 
+from conftest import unimal_xml_files
 from hyperpolicy.envs.locomotion import (
     OBS_HEIGHTMAP,
     LocomotionEnv,
@@ -20,7 +20,7 @@ from hyperpolicy.envs.locomotion import (
 from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
 from hyperpolicy.morphology.tree import MorphologyError
 
-UNIMAL = sorted(glob.glob("/work/shared/unimal/train/xml/*.xml"))
+UNIMAL = unimal_xml_files()
 
 
 def _ray_heights(env: LocomotionEnv, x: np.ndarray, y: np.ndarray) -> np.ndarray:

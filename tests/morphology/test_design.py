@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import glob
 import math
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
+from conftest import unimal_xml_files
 from hyperpolicy.morphology import compile_model, diff, from_mjcf, to_mjcf
 from hyperpolicy.morphology.design import (
     OPERATORS,
@@ -29,7 +31,7 @@ from hyperpolicy.morphology.design import (
 from hyperpolicy.morphology.design.geometry import segment_distance
 from hyperpolicy.morphology.design.space import JOINT_RANGES_DEG, direction, joint_axes
 
-UNIMAL = "/work/shared/unimal/train"
+UNIMAL = str(Path(unimal_xml_files()[0]).parents[1])
 REAL_FILES = sorted(glob.glob(f"{UNIMAL}/xml/*.xml"))[:6]
 
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import pytest
 
+from conftest import unimal_xml_files
 from hyperpolicy.morphology import from_mjcf, to_mjcf
 from hyperpolicy.morphology.design import (
     DesignConfig,
@@ -19,7 +21,7 @@ from hyperpolicy.morphology.design import (
 )
 from hyperpolicy.utils.io import sha256_file
 
-UNIMAL = "/work/shared/unimal/train"
+UNIMAL = str(Path(unimal_xml_files()[0]).parents[1])
 
 
 @pytest.fixture(scope="module")
