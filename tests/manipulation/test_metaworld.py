@@ -44,7 +44,7 @@ def test_resolve_tasks():
 def test_config_validation():
     with pytest.raises(ValueError, match="camera"):
         MetaWorldConfig(camera="nope")
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ValueError, match="unknown config key"):
         MetaWorldConfig.from_dict({"task": "reach-v3", "imagesize": 3})
 
 

@@ -131,7 +131,7 @@ def test_task_balanced_sampler(tmp_path):
 
 
 def test_config_rejects_unknown_keys():
-    with pytest.raises(ValueError, match="unknown keys"):
+    with pytest.raises(ValueError, match="unknown config key"):
         DatasetConfig.from_dict({"chunk_size": 2, "chunksize": 3})
 
 

@@ -70,7 +70,7 @@ def test_joint_axes_match_real_unimal_convention():
 
 
 def test_config_rejects_unknown_and_invalid():
-    with pytest.raises(ValueError, match="unknown key"):
+    with pytest.raises(ValueError, match="unknown config key"):
         DesignConfig.from_dict({"max_limb": 3})
     with pytest.raises(ValueError, match="min_limbs"):
         DesignConfig(min_limbs=5, max_limbs=3)

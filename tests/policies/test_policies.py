@@ -135,7 +135,7 @@ def test_fixed_attention_depends_on_context_only():
 
 
 def test_config_rejects_unknown_keys_and_bad_values():
-    with pytest.raises(ValueError, match="unknown config keys"):
+    with pytest.raises(ValueError, match="unknown config key"):
         make_policy_config("metamorph", d_modle=32)
     with pytest.raises(ValueError, match="divisible"):
         make_policy_config("metamorph", d_model=33, n_heads=2)

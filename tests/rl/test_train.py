@@ -134,7 +134,7 @@ def test_cli_rejects_bad_flags(robots, tmp_path, capsys):
     assert main(["train", "--policy", "mlp", "--robots", str(tmp_path), "--out", str(tmp_path / "r")]) == 2
     assert main(["train", "--policy", "mlp", "--robots", robots[0], "--ppo-config", '{"epochz": 1}',
                  "--out", str(tmp_path / "r")]) == 2
-    assert "unknown config keys" in capsys.readouterr().err
+    assert "unknown config key" in capsys.readouterr().err
 
 
 def test_thesis_ppo_preset_matches_the_reference():

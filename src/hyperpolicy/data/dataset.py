@@ -32,6 +32,7 @@ from hyperpolicy.data import keys
 from hyperpolicy.data.errors import DatasetError
 from hyperpolicy.data.lerobot import STATS_PATH, DatasetMeta, decode_image
 from hyperpolicy.data.reader import Frames, load_frames
+from hyperpolicy.utils.config import config_from_dict
 
 
 @dataclass
@@ -65,11 +66,7 @@ class DatasetConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DatasetConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"DatasetConfig: unknown keys {sorted(unknown)}; known: {sorted(known)}")
-        return cls(**d)
+        return config_from_dict(cls, d)
 
 
 class DemoDataset(Dataset):

@@ -26,17 +26,12 @@ from hyperpolicy.envs.locomotion.keys import (
     OBS_LIMB_MASK,
     OBS_PROPRIO,
 )
+from hyperpolicy.utils.config import config_from_dict
 
 Batch = dict[str, torch.Tensor]
 
 
-def from_dict(cls, data: dict[str, Any]):
-    """Build a config dataclass from a dict, rejecting unknown keys by name."""
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ValueError(f"{cls.__name__}: unknown config keys {unknown}; valid keys: {sorted(names)}")
-    return cls(**data)
+from_dict = config_from_dict  # policy configs are built like every other config
 
 
 @dataclass(frozen=True)

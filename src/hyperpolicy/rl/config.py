@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hyperpolicy.policies.base import from_dict
+from hyperpolicy.utils.config import config_from_dict as from_dict
 
 
 @dataclass(frozen=True)

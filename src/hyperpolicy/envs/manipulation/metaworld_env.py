@@ -26,6 +26,7 @@ import numpy as np
 
 from hyperpolicy.data import keys
 from hyperpolicy.envs.manipulation.instructions import INSTRUCTIONS, instruction, paraphrases
+from hyperpolicy.utils.config import config_from_dict
 from hyperpolicy.utils.gl import RenderUnavailable, ensure_gl_backend, fast_render_settings
 
 # MuJoCo fixes its GL backend when it is first imported (metaworld imports it), so pick one now;
@@ -108,11 +109,7 @@ class MetaWorldConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> MetaWorldConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"MetaWorldConfig: unknown keys {sorted(unknown)}; known: {sorted(known)}")
-        return cls(**d)
+        return config_from_dict(cls, d)
 
 
 class MetaWorldEnv(gym.Env):

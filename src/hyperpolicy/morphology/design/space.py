@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+from hyperpolicy.utils.config import config_from_dict
+
 Vec = np.ndarray  # (3,) float64
 
 #: The 13 joint range pairs of UNIMAL, degrees.
@@ -45,17 +47,7 @@ DOF_CHOICES: tuple[str, ...] = ("x", "y", "xy")
 MIRROR = np.array([1.0, -1.0, 1.0])  # y -> -y
 
 
-def _fields_from_dict(cls, data: dict[str, Any]):
-    """Build dataclass ``cls`` from ``data``, refusing unknown keys (lists become tuples)."""
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ValueError(f"{cls.__name__}: unknown key(s) {unknown}; valid keys are {sorted(names)}")
-
-    def tup(v):
-        return tuple(tup(x) for x in v) if isinstance(v, list | tuple) else v
-
-    return cls(**{k: tup(v) for k, v in data.items()})
+_fields_from_dict = config_from_dict
 
 
 @dataclass(frozen=True)
