@@ -254,12 +254,17 @@ def render_png(morph, out: str | Path, width: int = 480, height: int = 360) -> P
     fast_render_settings(model)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    torso = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, placed.torso.name)
+    # frame the whole robot: look at the centre of its geoms' bounding box from a 3/4 side view,
+    # far enough that the box's bounding sphere fits the vertical field of view
+    robot = model.geom_bodyid > 0
+    centres, radii = data.geom_xpos[robot], model.geom_rbound[robot][:, None]
+    lo, hi = (centres - radii).min(0), (centres + radii).max(0)
     cam = mujoco.MjvCamera()
-    cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-    cam.trackbodyid = torso
-    cam.distance = 1.2 + 0.25 * placed.num_limbs ** 0.5
-    cam.azimuth, cam.elevation = 90.0, -15.0  # from the side (looking along +y)
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = (lo + hi) / 2
+    half_fov = math.radians(model.vis.global_.fovy) / 2
+    cam.distance = 0.9 * float(np.linalg.norm(hi - lo)) / 2 / math.sin(half_fov)
+    cam.azimuth, cam.elevation = 120.0, -20.0
     renderer = mujoco.Renderer(model, height=height, width=width)
     try:
         renderer.update_scene(data, camera=cam)
