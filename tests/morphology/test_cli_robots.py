@@ -76,10 +76,12 @@ def test_render_png(gen_set, tmp_path):
     f = next((gen_set / "xml").glob("*.xml"))
     out = tmp_path / "robot.png"
     assert run("render", str(f), "--out", str(out), "--width", "160", "--height", "120") == 0
-    data = out.read_bytes()
-    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 1000
-    import zlib
+    import numpy as np
+    from PIL import Image
 
-    idat = data[data.index(b"IDAT") + 4:data.index(b"IEND") - 8]
-    pixels = zlib.decompress(idat)
-    assert len(set(pixels[1:600])) > 3  # not a blank image
+    pixels = np.asarray(Image.open(out).convert("RGB")).astype(int)  # (H, W, 3)
+    assert pixels.shape == (120, 160, 3)
+    assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 10, "a blank image"
+    r, g, b = pixels[..., 0], pixels[..., 1], pixels[..., 2]
+    robot = (r > 100) & (r > g + 20) & (g > b)  # the robot's orange material (.7 .5 .3)
+    assert robot.mean() > 0.01, f"robot covers only {robot.mean():.2%} of the picture"
