@@ -79,3 +79,22 @@ def test_analytic_flops_match_the_counter():
     assert measured_flops(lambda: target(x, params)) == mlp_flops([100, 256, 256, 12])
     ref = nn.Sequential(nn.Linear(100, 256), nn.ReLU(), nn.Linear(256, 12))
     assert measured_flops(lambda: ref(torch.randn(7, 100))) == mlp_flops([100, 256, 12], rows=7)
+
+
+def test_transformer_flops_match_the_counter():
+    from hyperpolicy.nn.flops import policy_cost, transformer_flops
+    from hyperpolicy.policies import build_policy, make_policy_config
+
+    torch.manual_seed(0)
+    cfg = make_policy_config("metamorph_star", d_model=16, n_layers=2, n_heads=2, d_ff=32)
+    policy = build_policy("metamorph_star", cfg)
+    L = cfg.max_limbs
+    obs = {"proprioceptive": torch.randn(1, L, 17), "context": torch.randn(1, L, 35),
+           "limb_mask": torch.ones(1, L, dtype=torch.bool), "action_mask": torch.ones(1, 2 * L, dtype=torch.bool)}
+    analytic = transformer_flops(L, 16, 32, 2, 17 + 35, 2)
+    cost = policy_cost(policy, obs)
+    assert cost["step_flops"] == analytic
+    assert cost["generation_flops"] == 0
+    mm = build_policy("modumorph", make_policy_config("modumorph", d_model=16, n_layers=2, n_heads=2, d_ff=32))
+    mm_cost = policy_cost(mm, obs)
+    assert mm_cost["generation_flops"] > 0 and mm_cost["actor_params"] > cost["actor_params"]

@@ -124,6 +124,8 @@ def test_every_policy_trains_through_the_cli(policy, robots, tmp_path, capsys):
                  "--deterministic", "--json", str(out_json)]) == 0
     res = json.loads(out_json.read_text())
     assert np.isfinite(res["mean_return"])
+    assert res["cost"]["step_flops"] > 0 and res["cost"]["actor_params"] > 0
+    assert (res["cost"]["generation_flops"] > 0) == (policy == "modumorph")
     assert "return" in capsys.readouterr().out
 
 

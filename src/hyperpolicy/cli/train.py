@@ -113,6 +113,25 @@ def eval_cmd(args) -> int:
     for name, r in res["per_robot"].items():
         print(f"{name:<{width}}  return {r['return']:9.1f} ± {r['return_std']:7.1f}   length {r['length']:6.0f}")
     print(f"{'mean':<{width}}  return {res['mean_return']:9.1f}             length {res['mean_length']:6.0f}")
+    cost = inference_cost(run, robots[0], args.task)
+    print(f"cost on {Path(robots[0]).stem}: actor {cost['actor_params']:,} params, {cost['step_flops']:,} FLOPs per "
+          f"control step, {cost['generation_flops']:,} FLOPs per generation call (once per robot)")
     if args.json:
-        atomic_write_json(args.json, {"run": str(args.run), "robots": str(args.robots), **res})
+        atomic_write_json(args.json, {"run": str(args.run), "robots": str(args.robots), **res, "cost": cost})
+
+
+def inference_cost(run, robot: str, task: str | None = None) -> dict[str, int]:
+    """Actor parameters and FLOPs (per control step, per generation call) on one robot, batch 1."""
+    import torch
+
+    from hyperpolicy.envs.locomotion import LocomotionEnv
+    from hyperpolicy.nn.flops import policy_cost
+
+    env = LocomotionEnv(robot, task or run.config.task, run.config.task_overrides, context_bounds=run.bounds)
+    try:
+        obs, _ = env.reset(seed=0)
+    finally:
+        env.close()
+    batch = {k: torch.from_numpy(v)[None] for k, v in run.normalize(obs).items()}
+    return policy_cost(run.policy, batch)
     return 0

@@ -33,3 +33,31 @@ def measured_flops(fn: Callable[[], object]) -> int:
     with torch.no_grad(), FlopCounterMode(display=False) as counter:
         fn()
     return int(counter.get_total_flops())
+
+
+def transformer_flops(tokens: int, d_model: int, d_ff: int, n_layers: int, in_dim: int, out_dim: int,
+                      qk_dim: int | None = None) -> int:
+    """Analytic FLOPs of one TransformerLimbNet forward over ``tokens`` tokens (B.2.2 counting).
+
+    Embedding in_dim->d, per layer q/k (from d, or from the qk_dim context embedding), v, o (d->d),
+    attention scores and weighted sum (2 x 2·L·d per token), feed-forward d->ff->d, decoder d->out.
+    """
+    L = tokens
+    qk_in = qk_dim or d_model
+    per_layer = (linear_flops(qk_in, d_model, 2 * L) + linear_flops(d_model, d_model, 2 * L)
+                 + 2 * (2 * L * L * d_model) + linear_flops(d_model, d_ff, L) + linear_flops(d_ff, d_model, L))
+    return linear_flops(in_dim, d_model, L) + n_layers * per_layer + linear_flops(d_model, out_dim, L)
+
+
+def policy_cost(policy, obs) -> dict[str, int]:
+    """Deployment cost of an actor on a single-robot batch ``obs`` (B = 1): actor parameters, FLOPs
+    per inference step (the counter), and FLOPs of one generation call (HN weights / fixed attention,
+    done once per robot; 0 when the policy generates nothing)."""
+    from hyperpolicy.envs.locomotion.keys import OBS_LIMB_MASK
+
+    actor = policy.actor
+    cost = {"actor_params": count_params(actor), "step_flops": measured_flops(lambda: policy.action_mean(obs))}
+    generates = getattr(actor, "hn", False) or getattr(actor, "fa", False)
+    cost["generation_flops"] = (measured_flops(lambda: actor.generate(obs, ~obs[OBS_LIMB_MASK].bool()))
+                                if generates else 0)
+    return cost
