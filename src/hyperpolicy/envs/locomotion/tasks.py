@@ -27,6 +27,7 @@ from hyperpolicy.envs.locomotion.terrain import (
     Terrain,
     VariableTerrain,
 )
+from hyperpolicy.utils.config import config_from_dict
 
 if TYPE_CHECKING:  # pragma: no cover
     from hyperpolicy.envs.locomotion.env import RobotSim
@@ -337,13 +338,4 @@ def make_config(task: str, config: LocomotionConfig | dict | None = None, **over
         fields = {**dataclasses.asdict(config), **overrides}
     else:
         fields = {**(config or {}), **overrides}
-    valid = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(fields) - valid)
-    if unknown:
-        raise ValueError(
-            f"unknown config key(s) {unknown} for task '{task}' ({cls.__name__}); valid keys: {sorted(valid)}"
-        )
-    for name, value in fields.items():  # JSON gives lists for the tuple fields
-        if isinstance(value, list):
-            fields[name] = tuple(value)
-    return cls(**fields)
+    return config_from_dict(cls, fields, what=f"task '{task}' ({cls.__name__})")
