@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -322,7 +321,3 @@ def diff(a: Morphology, b: Morphology, rtol: float = 1e-5, atol: float = 1e-6) -
     out: list[str] = []
     _walk_diff(a, b, "morphology", rtol, atol, out)
     return out
-
-
-def iter_limbs(morph: Morphology) -> Iterator[tuple[int, Limb]]:
-    return iter(enumerate(morph.limbs))
