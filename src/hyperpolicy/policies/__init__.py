@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hyperpolicy.policies.base import ActorCritic, PolicyConfig, from_dict
+from hyperpolicy.policies.hyperdistill import HyperDistillConfig, build_hyperdistill
 from hyperpolicy.policies.metamorph import MetaMorphConfig, MetaMorphStarConfig, build_metamorph
 from hyperpolicy.policies.mlp import MLPConfig, MultiRobotMLPConfig, build_mlp
 from hyperpolicy.policies.modumorph import ModuMorphConfig, build_modumorph
@@ -32,6 +33,7 @@ POLICIES: dict[str, PolicyEntry] = {
     "metamorph": PolicyEntry(MetaMorphConfig, build_metamorph, "Transformer over limbs, PE + dropout"),
     "metamorph_star": PolicyEntry(MetaMorphStarConfig, build_metamorph, "MetaMorph without PE and dropout"),
     "modumorph": PolicyEntry(ModuMorphConfig, build_modumorph, "MetaMorph* + HN embeddings/decoders + FA"),
+    "hyperdistill": PolicyEntry(HyperDistillConfig, build_hyperdistill, "HN generating a base MLP per robot"),
 }
 
 TRANSFORMER_PRESETS = {
@@ -48,7 +50,12 @@ def make_policy_config(name: str, preset: str = "cpu", **overrides) -> PolicyCon
     if preset not in TRANSFORMER_PRESETS:
         raise ValueError(f"unknown preset '{preset}'; available: {sorted(TRANSFORMER_PRESETS)}")
     entry = POLICIES[name]
-    base = MLP_PRESETS[preset] if issubclass(entry.config_cls, MLPConfig) else TRANSFORMER_PRESETS[preset]
+    if issubclass(entry.config_cls, MLPConfig):
+        base = MLP_PRESETS[preset]
+    elif issubclass(entry.config_cls, HyperDistillConfig):
+        base = {}  # one size: the thesis student (base MLP 2 x 256) is already CPU-sized
+    else:
+        base = TRANSFORMER_PRESETS[preset]
     return from_dict(entry.config_cls, {**base, **overrides})
 
 

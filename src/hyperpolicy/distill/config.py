@@ -1,0 +1,75 @@
+"""Typed config of a distillation run (saved as ``RUN/config.json``; unknown keys are errors)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hyperpolicy.utils.config import config_from_dict
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    """Defaults are the thesis settings (REFERENCE section 4); ``DISTILL_PRESETS["cpu"]`` fits 2 cores."""
+
+    data: str
+    """Distillation dataset directory (``hyperpolicy collect``)."""
+    student: str = "hyperdistill"
+    student_overrides: dict[str, Any] = field(default_factory=dict)
+    """Policy config fields of the student (e.g. {"encoder": "gnn", "context_dropout": 0.0})."""
+    seed: int = 0
+    epochs: int = 150
+    """Passes over the data (thesis: 150; 50 in ablations)."""
+    total_samples: int | None = None
+    """If set, train on this many samples instead of ``epochs`` passes (equal budgets across students)."""
+    batch_size: int = 5120
+    """Global batch (split across DDP ranks)."""
+    lr: float = 3e-4
+    max_grad_norm: float = 0.5
+    eval_every: int = 0
+    """Epochs between evaluations in simulation (0: only at the end, if eval robots are given)."""
+    eval_robots: tuple[str, ...] = ()
+    """Training robots evaluated in simulation (deterministic, one episode each)."""
+    heldout_robots: tuple[str, ...] = ()
+    """Held-out robots of unseen topology, evaluated zero-shot."""
+    eval_episodes: int = 1
+    checkpoint_every: int = 10
+    """Epochs between checkpoints (the last epoch is always saved)."""
+    keep_checkpoints: int = 2
+
+    def __post_init__(self):
+        for f in ("epochs", "batch_size", "checkpoint_every", "eval_episodes"):
+            if getattr(self, f) <= 0:
+                raise ValueError(f"DistillConfig.{f} must be positive, got {getattr(self, f)}")
+        if self.total_samples is not None and self.total_samples <= 0:
+            raise ValueError(f"DistillConfig.total_samples must be positive, got {self.total_samples}")
+        if self.lr <= 0 or self.max_grad_norm <= 0 or self.eval_every < 0:
+            raise ValueError("DistillConfig: lr and max_grad_norm must be > 0, eval_every >= 0")
+        object.__setattr__(self, "eval_robots", tuple(str(r) for r in self.eval_robots))
+        object.__setattr__(self, "heldout_robots", tuple(str(r) for r in self.heldout_robots))
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DistillConfig:
+        return config_from_dict(cls, d)
+
+    @classmethod
+    def load(cls, path: str | Path) -> DistillConfig:
+        try:
+            d = json.loads(Path(path).read_text())
+            d.pop("policy_config", None)
+            d.pop("policy", None)
+            return cls.from_dict(d)
+        except (OSError, json.JSONDecodeError, TypeError, ValueError) as e:
+            raise ValueError(f"{path}: invalid distillation config: {e}") from e
+
+
+DISTILL_PRESETS: dict[str, dict[str, Any]] = {
+    "thesis": {"epochs": 150, "batch_size": 5120},
+    "cpu": {"epochs": 20, "batch_size": 1024},
+}

@@ -1,0 +1,144 @@
+"""Students of the distillation loop: every one is a registered policy's actor network.
+
+| student | policy | size |
+| --- | --- | --- |
+| ``hyperdistill`` | hyperdistill | HN -> base MLP 2 x 256 (thesis B.2.3) |
+| ``modumorph`` | modumorph | oracle: the teacher's Transformer size |
+| ``tf_compressed`` | metamorph_star | d 64, 2 layers, ff 256: ~ the base MLP's parameters |
+| ``modumorph_compressed`` | modumorph | same Transformer as tf_compressed |
+| ``multi_robot_mlp`` | multi_robot_mlp | 2 x 256 over zero-padded limbs + context |
+
+All students see the same inputs: the teacher-normalised per-limb state, the morphology context
+with the absolute-position transform (thesis B.1) scaled to [-1, 1] by bounds fitted on the
+distillation robots, the masks, and for the GNN encoder the limb tree (``limb_parent``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK
+from hyperpolicy.morphology.features import ContextBounds, check_padding, limb_context, masks
+from hyperpolicy.morphology.tree import Morphology
+from hyperpolicy.policies import build_policy, make_policy_config
+from hyperpolicy.policies.base import Batch, LimbNetwork, PolicyConfig
+
+STUDENTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "hyperdistill": ("hyperdistill", {}),
+    "modumorph": ("modumorph", {"teacher_size": True}),
+    "tf_compressed": ("metamorph_star", {"d_model": 64, "n_layers": 2, "n_heads": 2, "d_ff": 256}),
+    "modumorph_compressed": ("modumorph", {"d_model": 64, "n_layers": 2, "n_heads": 2, "d_ff": 256}),
+    "multi_robot_mlp": ("multi_robot_mlp", {"hidden": (256, 256)}),
+}
+LABELS = {"hyperdistill": "HyperDistill", "modumorph": "ModuMorph (oracle)", "tf_compressed": "TF (compressed)",
+          "modumorph_compressed": "ModuMorph (compressed)", "multi_robot_mlp": "multi-robot MLP"}
+SIZE_KEYS = ("d_model", "n_layers", "n_heads", "d_ff")
+
+
+def student_policy_config(student: str, dims: dict[str, int], teacher_config: dict[str, Any] | None = None,
+                          overrides: dict[str, Any] | None = None) -> tuple[str, PolicyConfig]:
+    """(policy name, its config) of ``student`` with the data's dimensions filled in."""
+    if student not in STUDENTS:
+        raise ValueError(f"unknown student '{student}'; choose from {sorted(STUDENTS)}")
+    policy, base = STUDENTS[student]
+    base = dict(base)
+    if base.pop("teacher_size", False):
+        if not teacher_config or "d_model" not in teacher_config:
+            raise ValueError(f"student '{student}' takes the teacher's size, but the teacher is not a Transformer")
+        base.update({k: teacher_config[k] for k in SIZE_KEYS})
+    return policy, make_policy_config(policy, "cpu", **{**base, **dims, **(overrides or {})})
+
+
+class StudentPolicy(nn.Module):
+    """A student actor with the teacher's fixed action std: ``action_mean(obs)`` (B, L*J)."""
+
+    def __init__(self, policy: str, config: PolicyConfig, log_std: torch.Tensor):
+        super().__init__()
+        self.policy_name, self.config = policy, config
+        self.actor: LimbNetwork = build_policy(policy, config).actor
+        self.register_buffer("log_std", log_std.clone().float())
+
+    def forward(self, obs: Batch) -> torch.Tensor:
+        mean = self.actor(obs).flatten(1)  # (B, L, J) -> (B, L*J)
+        return mean * obs[OBS_ACTION_MASK].to(mean.dtype)
+
+    def action_mean(self, obs: Batch) -> torch.Tensor:
+        return self(obs)
+
+
+def gaussian_kl(mu_t: torch.Tensor, std_t: torch.Tensor, mu_s: torch.Tensor, std_s: torch.Tensor,
+                mask: torch.Tensor) -> torch.Tensor:
+    """Mean over valid action slots of KL(N(mu_t, std_t) || N(mu_s, std_s)).
+
+    Per slot: log(std_s / std_t) + (std_t^2 + (mu_t - mu_s)^2) / (2 std_s^2) - 1/2; for equal stds this is
+    (mu_t - mu_s)^2 / (2 std^2), i.e. a scaled MSE of the means.
+    """
+    std_s = std_s.expand_as(mu_s)
+    kl = torch.log(std_s / std_t) + (std_t**2 + (mu_t - mu_s) ** 2) / (2 * std_s**2) - 0.5
+    m = mask.to(kl.dtype)
+    return (kl * m).sum() / m.sum().clamp_min(1.0)
+
+
+@dataclass
+class RobotTable:
+    """Per-robot student inputs that do not change over time."""
+
+    context: np.ndarray  # (R, L, C) float32, scaled
+    limb_mask: np.ndarray  # (R, L) bool
+    action_mask: np.ndarray  # (R, A) bool
+    state_mask: np.ndarray  # (R, L, S) bool
+    parent: np.ndarray  # (R, L) int64, -1 for the torso and padding
+
+
+def student_bounds(morphs: list[Morphology], max_joints: int) -> ContextBounds:
+    return ContextBounds.fit(morphs, max_joints, absolute_pos=True)
+
+
+def robot_table(morphs: list[Morphology], bounds: ContextBounds, max_limbs: int, max_joints: int,
+                sources: list[str | Path] | None = None) -> RobotTable:
+    """Student context and masks of ``morphs`` (raises MorphologyError naming the file if one does not fit)."""
+    R = len(morphs)
+    ctx, lm, am, sm = [], [], [], []
+    parent = np.full((R, max_limbs), -1, np.int64)
+    for r, m in enumerate(morphs):
+        try:
+            check_padding(m, max_limbs, max_joints)
+        except ValueError as e:
+            raise type(e)(f"{sources[r] if sources else m.name}: {e}") from e
+        mk = masks(m, max_limbs, max_joints)
+        raw = limb_context(m, max_limbs, max_joints, absolute_pos=True)
+        ctx.append(bounds.scale(raw, mk.context).astype(np.float32))
+        lm.append(mk.limb)
+        am.append(mk.action.reshape(-1))
+        sm.append(mk.state)
+        parent[r, : m.num_limbs] = [limb.parent for limb in m.limbs]
+    return RobotTable(np.stack(ctx), np.stack(lm), np.stack(am), np.stack(sm), parent)
+
+
+def flops_per_step_mlp(config) -> int:
+    """Analytic base-MLP FLOPs of a HyperDistill specialist with all ``max_limbs`` limbs (2 M N per layer)."""
+    S, J, H = config.state_dim, config.max_joints, config.base_hidden
+    f = 2 * config.max_limbs * S * H[0]
+    for a, b in zip(H[:-1], H[1:]):
+        f += 2 * (a + (config.heightmap_hidden[-1] if config.heightmap_dim and a == H[0] else 0)) * b
+    f += 2 * config.max_limbs * H[-1] * J
+    if config.heightmap_dim:
+        sizes = [config.heightmap_dim, *config.heightmap_hidden]
+        f += sum(2 * a * b for a, b in zip(sizes[:-1], sizes[1:]))
+    return f
+
+
+def log_std_from(std: np.ndarray) -> torch.Tensor:
+    """Log of the teacher std per slot (padded slots, std 0, get log(1) = 0: masked anyway)."""
+    std = np.where(std > 0, std, 1.0)
+    return torch.from_numpy(np.log(std).astype(np.float32))
+
+
+__all__ = ["LABELS", "STUDENTS", "RobotTable", "StudentPolicy", "gaussian_kl", "robot_table", "student_bounds",
+           "student_policy_config", "flops_per_step_mlp", "log_std_from"]

@@ -1,0 +1,269 @@
+"""Distillation: one readable supervised loop for every student (thesis ch. 7).
+
+    # SETUP   data (all chunks, hashes checked), the teacher's normaliser, student context + masks,
+    #         student, Adam; DDP (gloo on CPU, NCCL on GPUs) when launched by torchrun
+    # EPOCH   seeded permutation (identical on every rank); each global batch is split across ranks
+    # STEP    KL(teacher || student) over valid actuators, backward (DDP averages), clip 0.5, Adam
+    # LOG     one stdout line per epoch; TensorBoard distill/
+    # EVAL    every eval_every epochs and at the end: returns in simulation on training and held-out robots
+    # SAVE    atomic checkpoint (rank 0) every checkpoint_every epochs and at the end; exact --resume
+
+Shapes: N transitions, B batch, L limbs, S state width, C context width, A = L*J action slots.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hyperpolicy.distill.config import DistillConfig
+from hyperpolicy.distill.dataset import load_dataset, load_teacher_normalizer
+from hyperpolicy.distill.students import (
+    StudentPolicy,
+    gaussian_kl,
+    log_std_from,
+    robot_table,
+    student_bounds,
+    student_policy_config,
+)
+from hyperpolicy.envs.locomotion.env import load_robot
+from hyperpolicy.envs.locomotion.keys import (
+    OBS_ACTION_MASK,
+    OBS_CONTEXT,
+    OBS_HEIGHTMAP,
+    OBS_LIMB_MASK,
+    OBS_PROPRIO,
+    OBS_STATE_MASK,
+)
+from hyperpolicy.morphology.features import ContextBounds
+from hyperpolicy.policies.hyperdistill import OBS_PARENT
+from hyperpolicy.rl.checkpoint import load_checkpoint, load_model_weights, optimizer_from_tensors, save_checkpoint
+from hyperpolicy.rl.ppo import TrainingDivergedError
+from hyperpolicy.utils.io import atomic_write_json
+
+
+def dist_info() -> tuple[int, int]:
+    """(rank, world size): from torch.distributed if initialised, else from torchrun's environment."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+
+
+def _init_distributed() -> bool:
+    if int(os.environ.get("WORLD_SIZE", 1)) <= 1 or torch.distributed.is_initialized():
+        return False
+    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    torch.distributed.init_process_group(backend)
+    return True
+
+
+def batch_obs(data, table, norm_state: np.ndarray, idx: np.ndarray) -> dict[str, torch.Tensor]:
+    """Student batch for transitions ``idx``: normalised state + the robots' context and masks."""
+    rid = data.robot_id[idx]
+    obs = {OBS_PROPRIO: torch.from_numpy(norm_state[idx]),  # (B, L, S)
+           OBS_CONTEXT: torch.from_numpy(table.context[rid]),  # (B, L, C)
+           OBS_LIMB_MASK: torch.from_numpy(table.limb_mask[rid]),  # (B, L)
+           OBS_STATE_MASK: torch.from_numpy(table.state_mask[rid]),
+           OBS_ACTION_MASK: torch.from_numpy(table.action_mask[rid]),  # (B, A)
+           OBS_PARENT: torch.from_numpy(table.parent[rid])}  # (B, L)
+    if data.heightmap is not None:
+        obs[OBS_HEIGHTMAP] = torch.from_numpy(data.heightmap[idx])
+    return obs
+
+
+def _samples_per_epoch(cfg: DistillConfig, n: int) -> tuple[int, int]:
+    """(epochs, batches per epoch) for this config and dataset size."""
+    per_epoch = max(1, n // cfg.batch_size)
+    if cfg.total_samples is None:
+        return cfg.epochs, per_epoch
+    total_batches = max(1, cfg.total_samples // cfg.batch_size)
+    return max(1, -(-total_batches // per_epoch)), per_epoch
+
+
+def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Callable[[str], None] = print,
+            max_epochs: int | None = None) -> Path:
+    """Train student ``cfg.student`` on dataset ``cfg.data`` into run directory ``out``; returns it."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    out = Path(out)
+    started_dist = _init_distributed()
+    rank, world = dist_info()
+    try:
+        # ------------------------------------------------------------------------------ SETUP
+        if resume:
+            cfg = DistillConfig.load(out / "config.json")
+        elif (out / "config.json").exists():
+            raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+        torch.manual_seed(cfg.seed)
+        data = load_dataset(cfg.data)
+        m = data.manifest
+        L, J, S = m["max_limbs"], m["max_joints"], m["state_dim"]
+        norm = load_teacher_normalizer(cfg.data)
+        # the teacher's normaliser, applied once to the whole dataset (frozen: it is the teacher's)
+        norm_state = (norm.normalize(data.state, data.state_mask[data.robot_id]) if norm is not None
+                      else data.state).astype(np.float32)
+        morphs = [load_robot(f) for f in data.robot_files]
+        bounds = (ContextBounds.load(out / "context_bounds.json") if resume
+                  else student_bounds(morphs, J))
+        table = robot_table(morphs, bounds, L, J, data.robot_files)
+        teacher_cfg = _teacher_policy_config(m)
+        dims = {"max_limbs": L, "max_joints": J, "state_dim": S, "context_dim": table.context.shape[-1],
+                "heightmap_dim": m["heightmap_dim"]}
+        policy_name, pcfg = student_policy_config(cfg.student, dims, teacher_cfg, cfg.student_overrides)
+        std = data.action_std.max(0)  # (A,) the teacher's std per slot (fixed for a fixed-std teacher)
+        student = StudentPolicy(policy_name, pcfg, log_std_from(std))
+        optimizer = torch.optim.Adam(student.parameters(), lr=cfg.lr)
+        epochs, per_epoch = _samples_per_epoch(cfg, len(data))
+        epoch, history = 0, []
+        if resume:
+            ckpt = load_checkpoint(out)
+            load_model_weights(student, ckpt["model"], str(ckpt["path"]))
+            optimizer_from_tensors(optimizer, ckpt["optimizer"], ckpt["optimizer_groups"])
+            epoch = int(ckpt["state"]["epoch"])
+            history = ckpt["state"].get("history", [])
+            torch.set_rng_state(torch.tensor(ckpt["state"]["torch_rng"], dtype=torch.uint8))
+        elif rank == 0:
+            out.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(out / "config.json", {**cfg.to_dict(), "policy": policy_name,
+                                                    "policy_config": pcfg.to_dict()})
+            bounds.save(out / "context_bounds.json")
+            atomic_write_json(out / "data_manifest.json", {k: v for k, v in m.items() if k not in ("chunks", "robots")})
+        model: torch.nn.Module = student
+        if world > 1:
+            model = torch.nn.parallel.DistributedDataParallel(student)
+        writer = SummaryWriter(str(out / "tb")) if rank == 0 else None
+        if rank == 0:
+            log(f"[distill] {cfg.student} ({policy_name}): {sum(p.numel() for p in student.parameters()):,} params, "
+                f"{len(data):,} transitions of {len(morphs)} robots, {epochs} epochs x {per_epoch} batches of "
+                f"{cfg.batch_size}, world {world}")
+        stop = epochs if max_epochs is None else min(epochs, epoch + max_epochs)
+        while epoch < stop:
+            # ---------------------------------------------------------------------------- EPOCH
+            t0 = time.perf_counter()
+            perm = np.random.default_rng([cfg.seed, epoch]).permutation(len(data))
+            losses = []
+            student.train()
+            for b in range(per_epoch):
+                idx = perm[b * cfg.batch_size: (b + 1) * cfg.batch_size][rank::world]  # this rank's share
+                # --------------------------------------------------------------------- STEP
+                obs = batch_obs(data, table, norm_state, idx)
+                mean = model(obs)  # (B, A), padded slots 0
+                mu_t = torch.from_numpy(data.action_mean[idx])
+                std_t = torch.from_numpy(np.where(data.action_std[idx] > 0, data.action_std[idx], 1.0))
+                loss = gaussian_kl(mu_t, std_t, mean, student.log_std.exp(), obs[OBS_ACTION_MASK])
+                if not torch.isfinite(loss):
+                    raise TrainingDivergedError(f"distill epoch {epoch} batch {b}: loss is {loss.item()}")
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                gn = torch.nn.utils.clip_grad_norm_(student.parameters(), cfg.max_grad_norm)
+                if not torch.isfinite(gn):
+                    raise TrainingDivergedError(f"distill epoch {epoch} batch {b}: gradient norm is {gn.item()}")
+                optimizer.step()
+                losses.append(loss.item())
+            epoch += 1
+            dt = time.perf_counter() - t0
+            row = {"epoch": epoch, "loss": float(np.mean(losses)), "samples_per_s": per_epoch * cfg.batch_size / dt,
+                   "time": time.time()}
+            # ---------------------------------------------------------------------------- EVAL
+            last = epoch == stop
+            if rank == 0 and (cfg.eval_robots or cfg.heldout_robots) and (
+                    last or (cfg.eval_every and epoch % cfg.eval_every == 0)):
+                from hyperpolicy.distill.evaluate import evaluate_student
+
+                run = StudentRun(cfg, student, norm, bounds, out, epoch, m)
+                for name, robots in (("train", cfg.eval_robots), ("heldout", cfg.heldout_robots)):
+                    if robots:
+                        res = evaluate_student(run, list(robots), episodes=cfg.eval_episodes)
+                        row[f"eval/{name}_return"] = res["mean_return"]
+            # ---------------------------------------------------------------------------- LOG
+            history.append(row)
+            if rank == 0:
+                for k, v in row.items():
+                    if k not in ("epoch", "time"):
+                        writer.add_scalar(k if "/" in k else f"distill/{k}", v, epoch)
+                evals = " ".join(f"{k[5:]} {v:.1f}" for k, v in row.items() if k.startswith("eval/"))
+                log(f"[distill] epoch {epoch}/{epochs} loss {row['loss']:.5f} {row['samples_per_s']:.0f} samples/s "
+                    f"{evals}".rstrip())
+                with open(out / "metrics.jsonl", "a") as f:
+                    f.write(json.dumps(row) + "\n")
+            # ---------------------------------------------------------------------------- SAVE
+            if rank == 0 and (epoch % cfg.checkpoint_every == 0 or epoch == epochs or last):
+                extra = {f"obs/{k}": v for k, v in norm.state_dict().items()} if norm is not None else {}
+                save_checkpoint(out, f"epoch_{epoch:05d}", student, optimizer, extra,
+                                {"epoch": epoch, "history": history,
+                                 "torch_rng": torch.get_rng_state().tolist()}, keep=cfg.keep_checkpoints)
+        if writer is not None:
+            writer.close()
+        if world > 1:
+            torch.distributed.barrier()
+    finally:
+        if started_dist:
+            torch.distributed.destroy_process_group()
+    return out
+
+
+def _teacher_policy_config(manifest: dict) -> dict | None:
+    """The teacher's policy config (for the oracle student's size), recorded by ``collect``."""
+    return manifest.get("teacher", {}).get("policy_config")
+
+
+class StudentRun:
+    """A distilled student with everything needed to run it: normaliser, context bounds, task."""
+
+    def __init__(self, cfg: DistillConfig, student: StudentPolicy, norm, bounds: ContextBounds, path: Path,
+                 epoch: int, manifest: dict):
+        self.config, self.student, self.norm, self.bounds = cfg, student, norm, bounds
+        self.path, self.epoch, self.manifest = Path(path), epoch, manifest
+
+    @property
+    def task(self) -> str:
+        return self.manifest["task"]
+
+    @property
+    def task_overrides(self) -> dict:
+        return self.manifest.get("task_overrides", {})
+
+
+def load_student(run: str | Path, checkpoint: str | None = None) -> StudentRun:
+    """A distillation run's student from its last checkpoint (architecture from ``RUN/config.json``)."""
+    from hyperpolicy.envs.normalizer import RunningNormalizer
+    from hyperpolicy.policies import POLICIES
+    from hyperpolicy.rl.checkpoint import CheckpointError
+    from hyperpolicy.utils.config import config_from_dict
+
+    run = Path(run)
+    path = run / "config.json"
+    if not path.exists():
+        raise CheckpointError(f"{path}: not a distillation run (no config.json)")
+    raw = json.loads(path.read_text())
+    if "policy_config" not in raw or "policy" not in raw:
+        raise CheckpointError(f"{path}: missing field 'policy' or 'policy_config'")
+    cfg = DistillConfig.load(path)
+    pcfg = config_from_dict(POLICIES[raw["policy"]].config_cls, raw["policy_config"])
+    ckpt = load_checkpoint(run if checkpoint is None else run / "checkpoints" / checkpoint)
+    if "log_std" not in ckpt["model"]:
+        raise CheckpointError(f"{ckpt['path']}: model.safetensors has no 'log_std'")
+    student = StudentPolicy(raw["policy"], pcfg, ckpt["model"]["log_std"])
+    load_model_weights(student, ckpt["model"], str(ckpt["path"]))
+    student.eval()
+    norm = None
+    if "obs/mean" in ckpt["extra"]:
+        norm = RunningNormalizer(tuple(ckpt["extra"]["obs/mean"].shape))
+        norm.load_state_dict({k[4:]: v.numpy() for k, v in ckpt["extra"].items() if k.startswith("obs/")})
+    manifest_path = run / "data_manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else _read_data_manifest(cfg)
+    return StudentRun(cfg, student, norm, ContextBounds.load(run / "context_bounds.json"), run,
+                      int(ckpt["state"]["epoch"]), manifest)
+
+
+def _read_data_manifest(cfg: DistillConfig) -> dict:
+    from hyperpolicy.distill.dataset import read_manifest
+
+    m = read_manifest(cfg.data)
+    return {k: v for k, v in m.items() if k not in ("chunks", "robots")}

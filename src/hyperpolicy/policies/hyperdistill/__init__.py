@@ -1,0 +1,13 @@
+"""HyperDistill student: a hypernetwork over the limb context that generates a compact base MLP
+per robot (thesis ch. 7). Distilled from a Transformer teacher by :mod:`hyperpolicy.distill`, or
+trained with PPO directly (the HN-RL baseline)."""
+
+from hyperpolicy.policies.hyperdistill.model import (
+    OBS_PARENT,
+    BaseMLP,
+    HyperDistillConfig,
+    HyperDistillNet,
+    build_hyperdistill,
+)
+
+__all__ = ["OBS_PARENT", "BaseMLP", "HyperDistillConfig", "HyperDistillNet", "build_hyperdistill"]

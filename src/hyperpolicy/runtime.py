@@ -1,0 +1,182 @@
+"""Run an exported HyperDistill specialist with numpy only (no torch, no hyperpolicy training code).
+
+A specialist (``hyperpolicy export --format npz``) is the base MLP that the hypernetwork generated
+once for one robot, plus the teacher's observation normaliser and the map between MuJoCo joints /
+actuators and the policy's per-limb slots. This module is self-contained: copy it next to a robot
+and it needs only ``numpy``.
+
+>>> import mujoco                                   # the caller's simulator; this module never imports it
+>>> from hyperpolicy.runtime import Specialist
+>>> pi = Specialist.load("specialist.npz")
+>>> model = mujoco.MjModel.from_xml_path("robot_scene.xml"); data = mujoco.MjData(model)
+>>> pi.bind(model)                                  # resolve bodies, joints, actuators by name
+>>> data.ctrl[pi.actuator_ids] = pi.act(data)       # one control step
+
+Per control step (n limbs, S = 13 + 2 J state entries per limb, J joint slots per limb)::
+
+    s_l   = [pos - torso_xy, linvel, angvel, quat, (qpos_norm, qvel) x J]   (n, S)  from MjData
+    x_l   = clip((s_l - mean_l) / std_l, +-clip), 0 where the slot is empty
+    h     = ReLU(sum_l W_in[l] x_l + b_in)  ->  ReLU(W_k h + b_k) ...
+    a_l   = W_out[l] h + b_out[l]                                           (n, J)
+    ctrl  = mid + half * a[action_slot]                                     one per actuator
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+FORMAT = "hyperpolicy.specialist/1"
+_CROSS_A = [1, 2, 0]
+_CROSS_B = [2, 0, 1]
+
+
+class SpecialistError(ValueError):
+    """A missing, truncated or inconsistent specialist file, or a model it does not fit."""
+
+
+class Specialist:
+    """An exported base MLP for one robot."""
+
+    def __init__(self, arrays: dict[str, np.ndarray], meta: dict, source: str = "<memory>"):
+        self.meta, self.source = meta, source
+        if meta.get("format") != FORMAT:
+            raise SpecialistError(f"{source}: field 'format' is {meta.get('format')!r}, expected {FORMAT!r}")
+        try:
+            self.n, self.S, self.J = int(meta["num_limbs"]), int(meta["state_dim"]), int(meta["max_joints"])
+            self.hidden = [int(h) for h in meta["hidden"]]
+            self.body_names, self.joint_names = list(meta["body_names"]), list(meta["joint_names"])
+            self.actuator_names = list(meta["actuator_names"])
+            self.clip = float(meta["obs_clip"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise SpecialistError(f"{source}: metadata field missing or invalid: {e}") from e
+        f64 = {k: np.asarray(v, np.float64) if np.asarray(v).dtype.kind == "f" else np.asarray(v)
+               for k, v in arrays.items()}
+        self.arrays = f64
+        need = ["obs_mean", "obs_std", "state_mask", "in_weight", "in_bias", "out_weight", "out_bias",
+                "joint_slot", "joint_qscale", "joint_qoffset", "action_slot", "ctrl_mid", "ctrl_half"]
+        need += [f"h{k}_{p}" for k in range(len(self.hidden) - 1) for p in ("weight", "bias")]
+        missing = [k for k in need if k not in f64]
+        if missing:
+            raise SpecialistError(f"{source}: missing arrays {missing}")
+        shapes = {"obs_mean": (self.n, self.S), "obs_std": (self.n, self.S), "state_mask": (self.n, self.S),
+                  "in_weight": (self.n, self.hidden[0], self.S), "in_bias": (self.hidden[0],),
+                  "out_weight": (self.n, self.J, self.hidden[-1]), "out_bias": (self.n, self.J)}
+        for k, shape in shapes.items():
+            if f64[k].shape != shape:
+                raise SpecialistError(f"{source}: array '{k}' has shape {f64[k].shape}, expected {shape}")
+        for k, v in f64.items():
+            if v.dtype.kind == "f" and not np.isfinite(v).all():
+                raise SpecialistError(f"{source}: array '{k}' has NaN/Inf values")
+        if len(self.joint_names) != len(f64["joint_slot"]) or len(self.actuator_names) != len(f64["action_slot"]):
+            raise SpecialistError(f"{source}: joint/actuator names do not match 'joint_slot'/'action_slot'")
+        self.heightmap_layers = int(meta.get("heightmap_layers", 0))
+        self.ctrl_clip = bool(meta.get("ctrl_clip", False))
+        slot = f64["joint_slot"].astype(np.int64)
+        self._qpos_idx = (slot // self.J) * self.S + 13 + 2 * (slot % self.J)  # into the flat (n*S) state
+        self.body_ids = self.root_ids = self.qadr = self.dadr = self.actuator_ids = None
+
+    # ---- files ---------------------------------------------------------------------------------
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Specialist:
+        """Load an ``.npz`` written by ``hyperpolicy export --format npz``."""
+        path = os.fspath(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except FileNotFoundError:
+            raise
+        except Exception as e:  # zipfile / numpy format errors for truncated files
+            raise SpecialistError(f"{path}: unreadable specialist file ({e})") from e
+        if "meta" not in arrays:
+            raise SpecialistError(f"{path}: missing array 'meta'")
+        try:
+            meta = json.loads(str(arrays.pop("meta")))
+        except json.JSONDecodeError as e:
+            raise SpecialistError(f"{path}: array 'meta' is not JSON ({e})") from e
+        return cls(arrays, meta, path)
+
+    # ---- MuJoCo binding (duck-typed: any object with MjModel's accessors) ------------------------
+    def bind(self, model) -> Specialist:
+        """Resolve this robot's bodies, joints and actuators in ``model`` by name."""
+        try:
+            self.body_ids = np.array([model.body(b).id for b in self.body_names])
+            self.qadr = np.array([int(model.joint(j).qposadr[0]) for j in self.joint_names], np.int64)
+            self.dadr = np.array([int(model.joint(j).dofadr[0]) for j in self.joint_names], np.int64)
+            self.actuator_ids = np.array([model.actuator(a).id for a in self.actuator_names], np.int64)
+        except KeyError as e:
+            raise SpecialistError(f"{self.source}: the model has no element {e} of robot "
+                                  f"'{self.meta.get('robot')}'") from e
+        self.root_ids = np.asarray(model.body_rootid)[self.body_ids]
+        return self
+
+    def state(self, data) -> np.ndarray:
+        """Raw per-limb state (n, S) of the bound robot from MuJoCo data (after mj_step / mj_forward)."""
+        if self.body_ids is None:
+            raise SpecialistError(f"{self.source}: call bind(model) before reading a state")
+        ids = self.body_ids
+        xpos = np.asarray(data.xpos)[ids]
+        cvel = np.asarray(data.cvel)[ids]  # [ang, lin] about the subtree centre of mass
+        r = xpos - np.asarray(data.subtree_com)[self.root_ids]
+        w = cvel[:, :3]
+        lin = cvel[:, 3:] + w[:, _CROSS_A] * r[:, _CROSS_B] - w[:, _CROSS_B] * r[:, _CROSS_A]
+        s = np.zeros((self.n, self.S))
+        s[:, 0:3] = xpos
+        s[:, 0:2] -= xpos[0, :2]
+        s[:, 3:6] = lin
+        s[:, 6:9] = w
+        s[:, 9:13] = np.asarray(data.xquat)[ids]
+        flat = s.reshape(-1)
+        a = self.arrays
+        flat[self._qpos_idx] = np.asarray(data.qpos)[self.qadr] * a["joint_qscale"] + a["joint_qoffset"]
+        flat[self._qpos_idx + 1] = np.asarray(data.qvel)[self.dadr]
+        return s
+
+    # ---- policy --------------------------------------------------------------------------------
+    def forward(self, state: np.ndarray, heightmap: np.ndarray | None = None) -> np.ndarray:
+        """Action means per limb slot: raw state (n, S) or (B, n, S) -> (n, J) or (B, n, J)."""
+        a = self.arrays
+        x = np.asarray(state, np.float64)
+        single = x.ndim == 2
+        x = x[None] if single else x
+        x = np.clip((x - a["obs_mean"]) / a["obs_std"], -self.clip, self.clip) * a["state_mask"]  # (B, n, S)
+        h = np.maximum(np.einsum("bls,lhs->bh", x, a["in_weight"]) + a["in_bias"], 0.0)  # (B, H1)
+        for k in range(len(self.hidden) - 1):
+            if k == 0 and self.heightmap_layers:
+                if heightmap is None:
+                    raise SpecialistError(f"{self.source}: this specialist needs the height map")
+                g = np.asarray(heightmap, np.float64).reshape(h.shape[0], -1)
+                for i in range(self.heightmap_layers):
+                    g = np.maximum(g @ a[f"hm{i}_weight"].T + a[f"hm{i}_bias"], 0.0)
+                h = np.concatenate([h, g], axis=-1)
+            h = np.maximum(h @ a[f"h{k}_weight"].T + a[f"h{k}_bias"], 0.0)
+        y = np.einsum("bh,ljh->blj", h, a["out_weight"]) + a["out_bias"]  # (B, n, J)
+        return y[0] if single else y
+
+    def controls(self, limb_actions: np.ndarray) -> np.ndarray:
+        """(n, J) per-slot actions -> one control per actuator (``actuator_names`` order)."""
+        u = np.asarray(limb_actions).reshape(-1)[self.arrays["action_slot"].astype(np.int64)]
+        if self.ctrl_clip:
+            u = np.clip(u, -1.0, 1.0)
+        return self.arrays["ctrl_mid"] + self.arrays["ctrl_half"] * u
+
+    def act(self, data, heightmap: np.ndarray | None = None) -> np.ndarray:
+        """Controls for ``data.ctrl[self.actuator_ids]`` from the current MuJoCo state."""
+        return self.controls(self.forward(self.state(data), heightmap))
+
+    @property
+    def num_params(self) -> int:
+        skip = {"obs_mean", "obs_std", "state_mask", "joint_slot", "joint_qscale", "joint_qoffset",
+                "action_slot", "ctrl_mid", "ctrl_half"}
+        return int(sum(v.size for k, v in self.arrays.items() if k not in skip))
+
+    @property
+    def flops(self) -> int:
+        """FLOPs per control step (2 M N per linear layer)."""
+        a = self.arrays
+        f = 2 * a["in_weight"].size + 2 * a["out_weight"].size
+        f += sum(2 * a[f"h{k}_weight"].size for k in range(len(self.hidden) - 1))
+        f += sum(2 * a[f"hm{i}_weight"].size for i in range(self.heightmap_layers))
+        return int(f)
