@@ -52,29 +52,36 @@ class Specialist:
             self.clip = float(meta["obs_clip"])
         except (KeyError, TypeError, ValueError) as e:
             raise SpecialistError(f"{source}: metadata field missing or invalid: {e}") from e
-        f64 = {k: np.asarray(v, np.float64) if np.asarray(v).dtype.kind == "f" else np.asarray(v)
+        arr = {k: np.asarray(v, np.float32) if np.asarray(v).dtype.kind == "f" else np.asarray(v)
                for k, v in arrays.items()}
-        self.arrays = f64
+        self.arrays = arr
         need = ["obs_mean", "obs_std", "state_mask", "in_weight", "in_bias", "out_weight", "out_bias",
                 "joint_slot", "joint_qscale", "joint_qoffset", "action_slot", "ctrl_mid", "ctrl_half"]
         need += [f"h{k}_{p}" for k in range(len(self.hidden) - 1) for p in ("weight", "bias")]
-        missing = [k for k in need if k not in f64]
+        missing = [k for k in need if k not in arr]
         if missing:
             raise SpecialistError(f"{source}: missing arrays {missing}")
         shapes = {"obs_mean": (self.n, self.S), "obs_std": (self.n, self.S), "state_mask": (self.n, self.S),
                   "in_weight": (self.n, self.hidden[0], self.S), "in_bias": (self.hidden[0],),
                   "out_weight": (self.n, self.J, self.hidden[-1]), "out_bias": (self.n, self.J)}
         for k, shape in shapes.items():
-            if f64[k].shape != shape:
-                raise SpecialistError(f"{source}: array '{k}' has shape {f64[k].shape}, expected {shape}")
-        for k, v in f64.items():
+            if arr[k].shape != shape:
+                raise SpecialistError(f"{source}: array '{k}' has shape {arr[k].shape}, expected {shape}")
+        for k, v in arr.items():
             if v.dtype.kind == "f" and not np.isfinite(v).all():
                 raise SpecialistError(f"{source}: array '{k}' has NaN/Inf values")
-        if len(self.joint_names) != len(f64["joint_slot"]) or len(self.actuator_names) != len(f64["action_slot"]):
+        if len(self.joint_names) != len(arr["joint_slot"]) or len(self.actuator_names) != len(arr["action_slot"]):
             raise SpecialistError(f"{source}: joint/actuator names do not match 'joint_slot'/'action_slot'")
         self.heightmap_layers = int(meta.get("heightmap_layers", 0))
         self.ctrl_clip = bool(meta.get("ctrl_clip", False))
-        slot = f64["joint_slot"].astype(np.int64)
+        # the first layer as one matrix over the flattened state: (H1, n*S); padded entries are zero-weighted
+        self._w_in = (arr["in_weight"] * arr["state_mask"][:, None, :]).transpose(1, 0, 2).reshape(self.hidden[0], -1)
+        self._mean = arr["obs_mean"].reshape(-1)
+        self._inv_std = (1.0 / arr["obs_std"].reshape(-1)).astype(np.float32)
+        self._w_in = np.ascontiguousarray(self._w_in)
+        self._w_out = np.ascontiguousarray(arr["out_weight"].transpose(2, 0, 1).reshape(self.hidden[-1], -1))
+        self._b_out = arr["out_bias"].reshape(-1)
+        slot = arr["joint_slot"].astype(np.int64)
         self._qpos_idx = (slot // self.J) * self.S + 13 + 2 * (slot % self.J)  # into the flat (n*S) state
         self.body_ids = self.root_ids = self.qadr = self.dadr = self.actuator_ids = None
 
@@ -122,7 +129,7 @@ class Specialist:
         r = xpos - np.asarray(data.subtree_com)[self.root_ids]
         w = cvel[:, :3]
         lin = cvel[:, 3:] + w[:, _CROSS_A] * r[:, _CROSS_B] - w[:, _CROSS_B] * r[:, _CROSS_A]
-        s = np.zeros((self.n, self.S))
+        s = np.zeros((self.n, self.S), np.float32)
         s[:, 0:3] = xpos
         s[:, 0:2] -= xpos[0, :2]
         s[:, 3:6] = lin
@@ -136,23 +143,31 @@ class Specialist:
 
     # ---- policy --------------------------------------------------------------------------------
     def forward(self, state: np.ndarray, heightmap: np.ndarray | None = None) -> np.ndarray:
-        """Action means per limb slot: raw state (n, S) or (B, n, S) -> (n, J) or (B, n, J)."""
+        """Action means per limb slot: raw state (n, S) or (B, n, S) -> (n, J) or (B, n, J).
+
+        Computed in float32 like the torch student (matrix-vector products for a single state)."""
         a = self.arrays
-        x = np.asarray(state, np.float64)
+        x = np.asarray(state, np.float32)
         single = x.ndim == 2
-        x = x[None] if single else x
-        x = np.clip((x - a["obs_mean"]) / a["obs_std"], -self.clip, self.clip) * a["state_mask"]  # (B, n, S)
-        h = np.maximum(np.einsum("bls,lhs->bh", x, a["in_weight"]) + a["in_bias"], 0.0)  # (B, H1)
+        x = x.reshape(-1, self.n * self.S)  # (B, n*S)
+        x = (x - self._mean) * self._inv_std
+        np.maximum(x, -self.clip, out=x)
+        np.minimum(x, self.clip, out=x)  # empty state slots have zero weight in _w_in
+        h = x @ self._w_in.T
+        h += a["in_bias"]
+        np.maximum(h, 0.0, out=h)  # (B, H1)
         for k in range(len(self.hidden) - 1):
             if k == 0 and self.heightmap_layers:
                 if heightmap is None:
                     raise SpecialistError(f"{self.source}: this specialist needs the height map")
-                g = np.asarray(heightmap, np.float64).reshape(h.shape[0], -1)
+                g = np.asarray(heightmap, np.float32).reshape(h.shape[0], -1)
                 for i in range(self.heightmap_layers):
                     g = np.maximum(g @ a[f"hm{i}_weight"].T + a[f"hm{i}_bias"], 0.0)
                 h = np.concatenate([h, g], axis=-1)
-            h = np.maximum(h @ a[f"h{k}_weight"].T + a[f"h{k}_bias"], 0.0)
-        y = np.einsum("bh,ljh->blj", h, a["out_weight"]) + a["out_bias"]  # (B, n, J)
+            h = h @ a[f"h{k}_weight"].T
+            h += a[f"h{k}_bias"]
+            np.maximum(h, 0.0, out=h)
+        y = (h @ self._w_out + self._b_out).reshape(-1, self.n, self.J)  # (B, n, J)
         return y[0] if single else y
 
     def controls(self, limb_actions: np.ndarray) -> np.ndarray:

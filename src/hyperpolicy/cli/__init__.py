@@ -11,7 +11,7 @@ import importlib
 import sys
 
 # Modules under hyperpolicy.cli that add subcommands, in the order shown by --help.
-COMMAND_MODULES = ("quickstart", "robots", "train", "demos", "bench", "analysis")
+COMMAND_MODULES = ("quickstart", "robots", "train", "distill", "demos", "bench", "analysis")
 
 
 class CLIError(Exception):

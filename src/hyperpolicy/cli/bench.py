@@ -1,4 +1,4 @@
-"""``hyperpolicy bench``: benchmarks (``env``, ``data``, ``modumorph``).
+"""``hyperpolicy bench``: benchmarks (``env``, ``data``, ``modumorph``, ``hyperdistill``).
 
 Each benchmark module under :mod:`hyperpolicy.bench` adds its own subcommand with
 ``register(bench_subparsers)``.
@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import importlib
 
-BENCH_MODULES = ("hyperpolicy.bench.env", "hyperpolicy.bench.data", "hyperpolicy.bench.modumorph")
+BENCH_MODULES = ("hyperpolicy.bench.env", "hyperpolicy.bench.data", "hyperpolicy.bench.modumorph",
+                 "hyperpolicy.bench.hyperdistill")
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "bench",
-        help="benchmarks (env, data, modumorph)",
+        help="benchmarks (env, data, modumorph, hyperdistill)",
         description="Benchmarks; results are JSON (+ Markdown/PNG for docs).",
     )
     sub = p.add_subparsers(dest="bench", metavar="BENCHMARK", required=True)

@@ -99,36 +99,15 @@ def cmd_generate(args) -> int:
 
 
 def cmd_mutate(args) -> int:
-    from hyperpolicy.morphology.design import DesignConfig, DesignError, morphology_hash, mutate, write_robot_set
+    from hyperpolicy.morphology.design import DesignConfig, write_robot_set
+    from hyperpolicy.morphology.design.mutations import make_mutants
 
     if args.k < 1:
         raise CLIError(f"--k must be >= 1, got {args.k}")
     out = _check_out(args.out)
     config = DesignConfig()
     robots = _load(args.robots)
-    mutants, ops_log, skipped = [], {}, 0
-    seen = {morphology_hash(r) for r in robots}
-    for i, robot in enumerate(robots):
-        rng = np.random.default_rng([args.seed, i])
-        made = 0
-        for _ in range(args.k * 5):  # a few spare draws for duplicates and failures
-            if made == args.k:
-                break
-            try:
-                mutant, ops = mutate(robot, int(rng.integers(1, 4)), rng, config)
-            except DesignError:
-                continue
-            if mutant.num_limbs > config.max_tokens or mutant.num_actuators > config.max_motors:
-                continue  # the operators respect the limits; kept as the reference's explicit filter
-            h = morphology_hash(mutant)
-            if h in seen:
-                continue
-            seen.add(h)
-            name = f"{robot.name}-mut{made}"
-            mutants.append(mutant.replace(name=name))
-            ops_log[name] = {"parent": robot.name, "mutations": ops}
-            made += 1
-        skipped += args.k - made
+    mutants, ops_log, skipped = make_mutants(robots, args.k, args.seed, config)
     write_robot_set(out, mutants, config=config.to_dict(), seed=args.seed,
                     provenance={"command": "mutate", "source": str(args.robots), "k": args.k,
                                 "mutants": ops_log})

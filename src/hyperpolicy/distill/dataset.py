@@ -189,3 +189,49 @@ def load_teacher_normalizer(root: str | os.PathLike):
     except Exception as e:
         raise DistillDataError(f"{path}: unreadable teacher normaliser ({e})") from e
     return norm
+
+
+def merge_datasets(sources: list[str | os.PathLike], out: str | os.PathLike) -> Path:
+    """Concatenate datasets of the same task and dimensions (e.g. one per single-robot teacher).
+
+    Robot ids are renumbered; the teachers' normalisers cannot be merged, so one normaliser is fitted on
+    all merged states and stored as ``teacher_normalizer.safetensors`` (recorded in the manifest)."""
+    from safetensors.numpy import save_file
+
+    from hyperpolicy.envs.normalizer import RunningNormalizer
+
+    out = Path(out)
+    if (out / "manifest.json").exists():
+        raise FileExistsError(f"{out} already holds a dataset")
+    manifests = [read_manifest(s) for s in sources]
+    keys = ("task", "max_limbs", "max_joints", "state_dim", "heightmap_dim")
+    for s, m in zip(sources, manifests):
+        for k in keys:
+            if m[k] != manifests[0][k]:
+                raise DistillDataError(f"{Path(s) / 'manifest.json'}: field '{k}' is {m[k]!r}, but "
+                                       f"{Path(sources[0]) / 'manifest.json'} has {manifests[0][k]!r}")
+    merged = {**{k: manifests[0][k] for k in (*keys, "task_overrides")}, "format": FORMAT,
+              "teacher": {"merged_from": [{"data": str(s), "teacher": m["teacher"]} for s, m in zip(sources, manifests)],
+                          "policy_config": None, "normalizer": "fitted on the merged states"},
+              "transitions_per_robot": None, "robots": [], "chunks": []}
+    (out / "robots").mkdir(parents=True, exist_ok=True)
+    norm = None
+    for s, m in zip(sources, manifests):
+        base = len(merged["robots"])
+        for r in m["robots"]:
+            name = Path(r["xml"]).name
+            (out / "robots" / name).write_bytes((Path(s) / r["xml"]).read_bytes())
+            merged["robots"].append({**r, "id": base + r["id"]})
+        for entry in m["chunks"]:
+            a = read_chunk(s, entry, m)
+            rid = base + int(entry["robot"])
+            a["robot_id"] = np.full_like(a["robot_id"], rid)
+            if norm is None:
+                norm = RunningNormalizer(a["state"].shape[1:])
+            norm.update(a["state"], a["state_mask"])
+            new = write_chunk(out, Path(entry["file"]).stem, a)
+            merged["chunks"].append({"robot": rid, **new})
+    with atomic_path(out / "teacher_normalizer.safetensors") as tmp:
+        save_file({k: np.asarray(v, np.float64) for k, v in norm.state_dict().items()}, str(tmp))
+    write_manifest(out, merged)
+    return out

@@ -111,10 +111,16 @@ class SpecialistModule(nn.Module):
         for k, v in arrays.items():
             if k.startswith(("in_", "out_", "h", "obs_", "state_mask")):
                 self.register_buffer(k, torch.as_tensor(np.asarray(v, np.float32)))
+        n, S = self.obs_mean.shape
+        self.n, self.S = n, S
+        # first layer as one (n*S, H1) matrix; empty state slots get zero weight
+        w = (self.in_weight * self.state_mask[:, None, :]).permute(0, 2, 1).reshape(n * S, -1)
+        self.register_buffer("in_flat", w.contiguous())
 
     def forward(self, state: torch.Tensor, heightmap: torch.Tensor | None = None) -> torch.Tensor:
-        x = torch.clamp((state - self.obs_mean) / self.obs_std, -self.clip, self.clip) * self.state_mask
-        h = torch.relu(torch.einsum("bls,lhs->bh", x, self.in_weight) + self.in_bias)
+        x = torch.clamp((state.reshape(-1, self.n * self.S) - self.obs_mean.reshape(-1)) / self.obs_std.reshape(-1),
+                        -self.clip, self.clip)  # (B, n*S)
+        h = torch.relu(x @ self.in_flat + self.in_bias)
         for k in range(len(self.hidden) - 1):
             if k == 0 and self.hm_layers:
                 g = heightmap

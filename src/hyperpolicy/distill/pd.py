@@ -1,16 +1,14 @@
 """Policy-distillation (PD) robots: mutants of the training robots (thesis ch. 7).
 
-Every training robot gets ``variants_per_robot`` mutants, each made by 1-3 random mutation operators
-(:func:`hyperpolicy.morphology.design.mutate`); the originals are kept in the set by default. More PD
-robots widen the task space the student sees (thesis: 100 -> 1000 PD robots raises test return 6-15 %).
+Every training robot gets ``variants_per_robot`` distinct mutants, each made by 1-3 random mutation
+operators (:func:`hyperpolicy.morphology.design.mutations.make_mutants`, the same as
+``hyperpolicy robots mutate``); the originals stay in the set by default. More PD robots widen the
+task space the student sees (thesis: 100 -> 1000 PD robots raises test return by 6-15 %).
 """
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
-
-import numpy as np
 
 from hyperpolicy.morphology.tree import Morphology
 
@@ -18,7 +16,7 @@ from hyperpolicy.morphology.tree import Morphology
 @dataclass(frozen=True)
 class PDConfig:
     variants_per_robot: int = 9
-    """Mutants per training robot (9 + the original = 10x the training set)."""
+    """Mutants per training robot (9 + the original = 10x the training set, the thesis ratio)."""
     min_mutations: int = 1
     max_mutations: int = 3
     include_originals: bool = True
@@ -33,27 +31,10 @@ class PDConfig:
             raise ValueError("PDConfig: no robots (variants_per_robot = 0 and include_originals = false)")
 
 
-def make_pd_robots(train: list[Morphology], config: PDConfig = PDConfig(), max_limbs: int = 12) -> list[Morphology]:
-    """The PD robot set: (originals +) mutants named ``<robot>-pd<k>``, all with at most ``max_limbs`` limbs."""
-    from hyperpolicy.morphology.design import mutate
-    from hyperpolicy.morphology.design.mutations import DesignError
+def make_pd_robots(train: list[Morphology], config: PDConfig = PDConfig()) -> tuple[list[Morphology], dict]:
+    """The PD robot set ((originals +) mutants named ``<robot>-pd<k>``) and the mutation log."""
+    from hyperpolicy.morphology.design.mutations import make_mutants
 
-    rng = np.random.default_rng(config.seed)
-    out = list(train) if config.include_originals else []
-    for m in train:
-        k_made, tries = 0, 0
-        while k_made < config.variants_per_robot:
-            tries += 1
-            if tries > 20 * max(1, config.variants_per_robot):
-                raise DesignError(f"{m.name}: could not make {config.variants_per_robot} PD variants "
-                                  f"with <= {max_limbs} limbs")
-            k = int(rng.integers(config.min_mutations, config.max_mutations + 1))
-            try:
-                mutant, _ = mutate(m, k, rng)
-            except DesignError:
-                continue
-            if mutant.num_limbs > max_limbs:
-                continue
-            out.append(dataclasses.replace(mutant, name=f"{m.name}-pd{k_made}"))
-            k_made += 1
-    return out
+    mutants, ops_log, _ = make_mutants(train, config.variants_per_robot, config.seed, suffix="pd",
+                                       mutations=(config.min_mutations, config.max_mutations))
+    return (list(train) if config.include_originals else []) + mutants, ops_log

@@ -394,3 +394,36 @@ def mutate(morph: Morphology, k: int, rng: np.random.Generator, config: DesignCo
         raise DesignError(f"{morph.name}: could only apply {len(applied)} of {k} mutations "
                           f"({applied}) in {config.attempts} draws")
     return morph, applied
+
+
+def make_mutants(robots: list[Morphology], k: int, seed: int, config: DesignConfig | None = None,
+                 suffix: str = "mut", mutations: tuple[int, int] = (1, 3)) -> tuple[list[Morphology], dict, int]:
+    """``k`` distinct mutants of every robot, each made by ``mutations[0]``..``mutations[1]`` random operators
+    and named ``<robot>-<suffix><i>``. Returns (mutants, {name: {parent, mutations}}, number not made)."""
+    from hyperpolicy.morphology.design.robotset import morphology_hash
+
+    config = config or DesignConfig()
+    mutants, ops_log, skipped = [], {}, 0
+    seen = {morphology_hash(r) for r in robots}
+    for i, robot in enumerate(robots):
+        rng = np.random.default_rng([seed, i])
+        made = 0
+        for _ in range(k * 5):  # a few spare draws for duplicates and failures
+            if made == k:
+                break
+            try:
+                mutant, ops = mutate(robot, int(rng.integers(mutations[0], mutations[1] + 1)), rng, config)
+            except DesignError:
+                continue
+            if mutant.num_limbs > config.max_tokens or mutant.num_actuators > config.max_motors:
+                continue  # the operators respect the limits; kept as the reference's explicit filter
+            h = morphology_hash(mutant)
+            if h in seen:
+                continue
+            seen.add(h)
+            name = f"{robot.name}-{suffix}{made}"
+            mutants.append(mutant.replace(name=name))
+            ops_log[name] = {"parent": robot.name, "mutations": ops}
+            made += 1
+        skipped += k - made
+    return mutants, ops_log, skipped

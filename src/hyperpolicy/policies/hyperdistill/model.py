@@ -53,6 +53,11 @@ class HyperDistillConfig(PolicyConfig):
     """Dropout on the context embeddings (task-space regularisation; off in eval mode)."""
     heightmap_hidden: tuple[int, ...] = (64,)
     """Shared (not generated) height-map encoder, used when heightmap_dim > 0."""
+    context_norm: bool = False
+    """Divide the context embedding by sqrt(embed_dim) before the heads (as ModuMorph's hn_context_norm and
+    HyperVLA). Adam moves every generated weight by ~lr x sum|e|: without it the first distillation epoch
+    spikes (KL 9.5 vs 0.47) but later epochs reach a lower loss (0.027 vs 0.043 after 6 epochs, measured in
+    docs/design.md), so distillation leaves it off; HN-RL (PPO, KL early stopping) turns it on."""
 
     def __post_init__(self):
         super().__post_init__()
@@ -119,17 +124,20 @@ class BaseMLP:
 
     def apply(self, params: dict[str, torch.Tensor], x: torch.Tensor, limb_mask: torch.Tensor,
               hm_feat: torch.Tensor | None = None) -> torch.Tensor:
-        """One robot's base MLP. params: limb tensors (L, ...) and hidden tensors; x (n, L, S) states;
-        limb_mask (L,); hm_feat (n, Hm) or None. Returns (n, L, J)."""
-        m = limb_mask.to(x.dtype)  # (L,)
-        w_in = params["in.weight"] * m[:, None, None]  # (L, H1, S): padded limbs contribute nothing
-        h = torch.einsum("nls,lhs->nh", x, w_in) + (params["in.bias"] * m[:, None]).sum(0)  # (n, H1)
-        h = torch.relu(h)
+        """Base MLPs of U robots on C states each: params {name: (U, ...)}; x (U, C, L, S); limb_mask (U, L);
+        hm_feat (U, C, Hm) or None. Returns (U, C, L, J)."""
+        U, C, L, S = x.shape
+        m = limb_mask.to(x.dtype)  # (U, L)
+        w_in = (params["in.weight"] * m[:, :, None, None]).permute(0, 1, 3, 2).reshape(U, L * S, -1)  # (U, L*S, H1)
+        b_in = (params["in.bias"] * m[:, :, None]).sum(1)  # (U, H1): padded limbs contribute nothing
+        h = torch.relu(torch.bmm(x.reshape(U, C, L * S), w_in) + b_in[:, None, :])  # (U, C, H1)
         for k in range(len(self.hidden) - 1):
             if k == 0 and hm_feat is not None:
-                h = torch.cat([h, hm_feat], dim=-1)  # (n, H1 + Hm)
-            h = torch.relu(h @ params[f"h{k}.weight"].T + params[f"h{k}.bias"])  # (n, H_{k+1})
-        return torch.einsum("nh,ljh->nlj", h, params["out.weight"]) + params["out.bias"]  # (n, L, J)
+                h = torch.cat([h, hm_feat], dim=-1)  # (U, C, H1 + Hm)
+            h = torch.relu(torch.bmm(h, params[f"h{k}.weight"].transpose(1, 2)) + params[f"h{k}.bias"][:, None, :])
+        w_out = params["out.weight"].reshape(U, L * self.J, -1)  # (U, L*J, HK)
+        y = torch.bmm(h, w_out.transpose(1, 2)) + params["out.bias"].reshape(U, 1, L * self.J)  # (U, C, L*J)
+        return y.view(U, C, L, self.J)
 
 
 class HyperDistillNet(LimbNetwork):
@@ -148,9 +156,10 @@ class HyperDistillNet(LimbNetwork):
         else:
             self.ctx_embed = GNNEncoder(cfg.context_dim, E, max(1, cfg.encoder_layers))
         self.ctx_drop = nn.Dropout(cfg.context_dropout)
-        self.limb_head = HyperHead(E, self.base.limb_specs(), bias_hyperinit=True)
+        norm = cfg.context_norm
+        self.limb_head = HyperHead(E, self.base.limb_specs(), bias_hyperinit=True, normalize_context=norm)
         hidden = self.base.hidden_specs()
-        self.hidden_head = HyperHead(E, hidden, bias_hyperinit=True) if hidden else None
+        self.hidden_head = HyperHead(E, hidden, bias_hyperinit=True, normalize_context=norm) if hidden else None
         self.heightmap = (mlp([cfg.heightmap_dim, *cfg.heightmap_hidden], last_activation=True)
                           if cfg.heightmap_dim else None)
 
@@ -192,14 +201,23 @@ class HyperDistillNet(LimbNetwork):
         parent = obs[OBS_PARENT][first] if OBS_PARENT in obs else None
         params = self.generate(ctx[first], limb_mask[first], parent)  # {name: (U, ...)}
         hm = self.heightmap_features(obs.get(OBS_HEIGHTMAP))  # (B, Hm) | None
-        order = torch.argsort(inverse, stable=True)
-        counts = torch.bincount(inverse, minlength=len(first)).tolist()
-        outs = []
-        for u, idx in enumerate(torch.split(order, counts)):
-            p_u = {k: v[u] for k, v in params.items()}
-            outs.append(self.base.apply(p_u, x[idx], limb_mask[first[u]], None if hm is None else hm[idx]))
-        out = torch.cat(outs)  # (B, L, out) in robot order
-        return out[torch.argsort(order)]
+        # group the batch by robot into a padded (U, C, ...) block: one bmm per layer for all robots
+        U = len(first)
+        counts = torch.bincount(inverse, minlength=U)  # (U,)
+        order = torch.argsort(inverse, stable=True)  # samples sorted by robot
+        rob = inverse[order]
+        rank = torch.arange(B) - (torch.cumsum(counts, 0) - counts)[rob]  # position inside its robot's group
+        C = int(counts.max())
+        x_pad = x.new_zeros(U, C, L, x.shape[-1])
+        x_pad[rob, rank] = x[order]
+        hm_pad = None
+        if hm is not None:
+            hm_pad = hm.new_zeros(U, C, hm.shape[-1])
+            hm_pad[rob, rank] = hm[order]
+        y = self.base.apply(params, x_pad, limb_mask[first], hm_pad)  # (U, C, L, out)
+        out = torch.empty(B, L, self.out_dim, dtype=y.dtype)
+        out[order] = y[rob, rank]
+        return out
 
 
 def _unique_rows(key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

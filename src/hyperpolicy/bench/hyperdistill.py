@@ -1,0 +1,456 @@
+"""``hyperpolicy bench hyperdistill``: teacher vs HyperDistill and the ch. 7 baselines, side by side.
+
+One command, one machine: PD robots (mutants of the teacher's training robots), teacher data at equal
+total transitions for 1x/5x/10x PD robots, every student distilled with the same sample budget and
+seeds, HN-RL (the HyperDistill student trained with PPO at the teacher's budget), returns on the
+training robots and on held-out robots of unseen topology, an inference-cost table in the shape of
+thesis Table 7.1 (measured in the same process), and ablations (PD robots, context dropout, context
+encoder, universal vs single-robot teachers). Writes JSON + ``docs/results/hyperdistill.md`` + PNGs.
+
+The teacher is the ``cpu``-preset MetaMorph* of ``bench modumorph`` (trained here if missing, with the
+same settings); the thesis-size teacher (d 128, 5 layers, ff 1024) gets its cost row as an untrained
+network, as the issue allows.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+MAIN_STUDENTS = ("hyperdistill", "modumorph", "tf_compressed", "modumorph_compressed", "multi_robot_mlp")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("hyperdistill", help="teacher vs HyperDistill specialists: cost, returns, ablations (~1 h)")
+    p.add_argument("--json", required=True)
+    p.add_argument("--work", default="runs/bench_hyperdistill")
+    p.add_argument("--docs", default="docs/results")
+    p.add_argument("--modumorph-work", default="runs/bench_modumorph",
+                   help="bench modumorph work dir: its robots and teacher runs are reused (trained if missing)")
+    p.add_argument("--teacher", default=None, help="teacher run (default: <modumorph-work>/runs/metamorph_star_s0)")
+    p.add_argument("--transitions", type=int, default=120_000, help="teacher transitions per dataset (all robots)")
+    p.add_argument("--samples", type=int, default=600_000, help="distillation samples per student run")
+    p.add_argument("--ablation-samples", type=int, default=300_000)
+    p.add_argument("--batch-size", type=int, default=2048)
+    p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--students", default=",".join(MAIN_STUDENTS))
+    p.add_argument("--hnrl-steps", type=int, default=147_456, help="PPO env steps of HN-RL (the teacher's budget)")
+    p.add_argument("--no-ablations", action="store_true")
+    p.add_argument("--no-hnrl", action="store_true")
+    p.set_defaults(func=run)
+
+
+def _robot_sets(args) -> dict[str, list[str]]:
+    from hyperpolicy.bench.modumorph import _robot_sets as modumorph_sets
+
+    sets = modumorph_sets(Path(args.modumorph_work), 12, 12)
+    return {"train": sets["train"], "test": sets["test"]}
+
+
+def _teacher(args, sets) -> Path:
+    from hyperpolicy.bench.modumorph import _train
+
+    run = Path(args.teacher) if args.teacher else Path(args.modumorph_work) / "runs" / "metamorph_star_s0"
+    if not (run / "checkpoints" / "last").exists():
+        ns = type("A", (), {"preset": "cpu", "episode_length": 1000, "epochs": 4})()
+        _train("metamorph_star", {}, sets["train"], 0, 147_456, ns, run)
+    return run
+
+
+def _sr_teachers(args, sets, n: int = 3) -> list[tuple[str, Path]]:
+    from hyperpolicy.bench.modumorph import _train
+
+    ns = type("A", (), {"preset": "cpu", "episode_length": 1000, "epochs": 4})()
+    out = []
+    for robot in sets["train"][:n]:
+        run = Path(args.modumorph_work) / "runs" / f"sr_mlp_{Path(robot).stem}_s0"
+        if not (run / "checkpoints" / "last").exists():
+            _train("mlp", {}, [robot], 0, 12_288, ns, run)
+        out.append((robot, run))
+    return out
+
+
+def _pd_set(work: Path, train_dir: Path, variants: int) -> list[str]:
+    from hyperpolicy.distill.pd import PDConfig, make_pd_robots
+    from hyperpolicy.morphology.design import load_robot_set, write_robot_set
+
+    d = work / "robots" / f"pd_{variants + 1}x"
+    if not d.exists():
+        robots, log = make_pd_robots(load_robot_set(train_dir), PDConfig(variants_per_robot=variants))
+        write_robot_set(d, robots, provenance={"command": "bench hyperdistill", "variants_per_robot": variants,
+                                               "mutants": log})
+    return sorted(str(f) for f in (d / "xml").glob("*.xml"))
+
+
+def _collect(teacher, robots: list[str], per_robot: int, out: Path) -> Path:
+    from hyperpolicy.distill.collect import collect
+
+    done = (out / "manifest.json").exists() and len(json.loads((out / "manifest.json").read_text())["chunks"]) == len(robots)
+    if not done:
+        collect(teacher, robots, per_robot, out, resume=(out / "manifest.json").exists(), progress=False,
+                robots_per_batch=16)
+    return out
+
+
+def _distill(data: Path, student: str, seed: int, samples: int, batch: int, out: Path, overrides=None) -> Path:
+    from hyperpolicy.distill.config import DistillConfig
+    from hyperpolicy.distill.train import distill
+
+    cfg = DistillConfig(data=str(data), student=student, seed=seed, total_samples=samples, batch_size=batch,
+                        student_overrides=overrides or {}, checkpoint_every=1000)
+    if (out / "checkpoints" / "last").exists():
+        state = json.loads((out / "checkpoints" / (out / "checkpoints" / "last").read_text().strip()
+                            / "state.json").read_text())
+        print(f"[bench] {out}: reusing its final checkpoint ({state['epoch']} epochs)")
+        return out
+    if (out / "config.json").exists():  # interrupted before its first checkpoint: start over
+        import shutil
+
+        shutil.rmtree(out)
+    distill(cfg, out)
+    return out
+
+
+def _eval_student(run_dir: Path, sets: dict, which=("train", "test")) -> dict:
+    from hyperpolicy.distill.evaluate import evaluate_student
+    from hyperpolicy.distill.train import load_student
+
+    run = load_student(run_dir)
+    return {k: evaluate_student(run, sets[k]) for k in which}
+
+
+def _ms(values) -> list[float]:
+    return [float(np.mean(values)), float(np.std(values))]
+
+
+def run(args) -> int:
+    import torch
+
+    # everything this benchmark runs, imported now: editing the package during a long run cannot mix versions
+    import hyperpolicy.distill.collect
+    import hyperpolicy.distill.evaluate
+    import hyperpolicy.distill.export
+    import hyperpolicy.distill.pd
+    import hyperpolicy.distill.train
+    import hyperpolicy.rl.ppo  # noqa: F401
+    from hyperpolicy.distill.cost import robot_obs, specialist_row, student_row, teacher_row
+    from hyperpolicy.distill.dataset import merge_datasets
+    from hyperpolicy.distill.students import LABELS
+    from hyperpolicy.policies import build_policy, make_policy_config
+    from hyperpolicy.rl.evaluate import evaluate_policy, load_run
+    from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
+
+    t_start = time.perf_counter()
+    work, docs = Path(args.work), Path(args.docs)
+    students = [s.strip() for s in args.students.split(",") if s.strip()]
+    sets = _robot_sets(args)
+    train_dir = Path(sets["train"][0]).parent.parent
+    teacher_dir = _teacher(args, sets)
+    teacher = load_run(teacher_dir)
+    timings: dict[str, float] = {}
+
+    def lap(name: str, t0: float) -> None:
+        timings[name] = time.perf_counter() - t0
+        print(f"[bench] {name}: {timings[name]:.0f} s (total {(time.perf_counter() - t_start) / 60:.1f} min)")
+
+    # ---- teacher returns ----------------------------------------------------------------------
+    t0 = time.perf_counter()
+    teacher_ret = {k: evaluate_policy(teacher, sets[k], episodes=1, deterministic=True) for k in ("train", "test")}
+    lap("teacher_eval", t0)
+
+    # ---- PD robots and data (equal total transitions) ----------------------------------------
+    t0 = time.perf_counter()
+    pd = {mult: _pd_set(work, train_dir, mult - 1) for mult in ((1, 5, 10) if not args.no_ablations else (10,))}
+    data = {}
+    for mult, robots in pd.items():
+        per_robot = args.transitions // len(robots)
+        data[mult] = _collect(teacher, robots, per_robot, work / "data" / f"pd_{mult}x")
+    lap("collect", t0)
+
+    # ---- main students --------------------------------------------------------------------------
+    results: dict = {"teacher": {k: v["mean_return"] for k, v in teacher_ret.items()}, "students": {}}
+    for student in students:
+        results["students"][student] = {}
+        for seed in range(args.seeds):
+            t0 = time.perf_counter()
+            rd = _distill(data[10], student, seed, args.samples, args.batch_size,
+                          work / "runs" / f"{student}_s{seed}")
+            lap(f"distill_{student}_s{seed}", t0)
+            t0 = time.perf_counter()
+            ev = _eval_student(rd, sets)
+            lap(f"eval_{student}_s{seed}", t0)
+            results["students"][student][seed] = {k: v["mean_return"] for k, v in ev.items()}
+            print(f"[bench] {student} s{seed}: train {ev['train']['mean_return']:.1f} "
+                  f"held-out {ev['test']['mean_return']:.1f} (teacher {results['teacher']['train']:.1f} / "
+                  f"{results['teacher']['test']:.1f})")
+
+    # ---- HN-RL: the HyperDistill student trained with PPO directly ------------------------------
+    if not args.no_hnrl:
+        from hyperpolicy.rl.config import PPOConfig, TrainConfig
+        from hyperpolicy.rl.ppo import train
+
+        results["students"]["hn_rl"] = {}
+        for seed in range(args.seeds):
+            t0 = time.perf_counter()
+            out = work / "runs" / f"hn_rl_s{seed}"
+            cfg = TrainConfig(policy="hyperdistill", task="flat", robots=tuple(sets["train"]), seed=seed,
+                              task_overrides={"episode_length": 1000, "absolute_pos": True},
+                              policy_overrides={"context_norm": True},
+                              ppo=PPOConfig(total_steps=args.hnrl_steps, num_envs=16, rollout_steps=128, epochs=4,
+                                            minibatch_size=512, target_kl=0.05, checkpoint_every=20))
+            if not (out / "checkpoints" / "last").exists() or len((out / "metrics.jsonl").read_text().splitlines()) \
+                    < cfg.ppo.num_iterations:
+                train(cfg, out, resume=(out / "config.json").exists())
+            lap(f"hn_rl_s{seed}", t0)
+            r = load_run(out)
+            results["students"]["hn_rl"][seed] = {k: evaluate_policy(r, sets[k], episodes=1, deterministic=True)[
+                "mean_return"] for k in ("train", "test")}
+            print(f"[bench] hn_rl s{seed}: {results['students']['hn_rl'][seed]}")
+
+    # ---- ablations (HyperDistill, seed 0, smaller budget) ----------------------------------------
+    ablations: dict = {}
+    if not args.no_ablations:
+        variants = {"pd_1x": (data[1], {}), "pd_5x": (data[5], {}), "pd_10x": (data[10], {}),
+                    "no_dropout": (data[10], {"context_dropout": 0.0}),
+                    "encoder_mlp": (data[10], {"encoder": "mlp"}), "encoder_gnn": (data[10], {"encoder": "gnn"})}
+        for name, (d, ov) in variants.items():
+            t0 = time.perf_counter()
+            rd = _distill(d, "hyperdistill", 0, args.ablation_samples, args.batch_size, work / "runs" / f"abl_{name}", ov)
+            ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sets).items()}
+            lap(f"ablation_{name}", t0)
+            print(f"[bench] ablation {name}: {ablations[name]}")
+        # teacher choice: single-robot MLP teachers vs the universal teacher, on the same robots
+        t0 = time.perf_counter()
+        sr = _sr_teachers(args, sets)
+        sr_robots = [r for r, _ in sr]
+        per_robot = args.transitions // 10 // len(sr)
+        parts = [_collect(load_run(run), [robot], per_robot, work / "data" / f"sr_{Path(robot).stem}")
+                 for robot, run in sr]
+        merged = work / "data" / "sr_merged"
+        if not (merged / "manifest.json").exists():
+            merge_datasets(parts, merged)
+        universal = _collect(teacher, sr_robots, per_robot, work / "data" / "universal_sr_robots")
+        sub = {"train": sr_robots, "test": sets["test"]}
+        for name, d in (("teacher_sr_mlps", merged), ("teacher_universal", universal)):
+            rd = _distill(d, "hyperdistill", 0, args.ablation_samples // 2, args.batch_size, work / "runs" / f"abl_{name}")
+            ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sub).items()}
+            print(f"[bench] ablation {name}: {ablations[name]}")
+        sr_ret = [evaluate_policy(load_run(run), [robot], episodes=1, deterministic=True)["mean_return"]
+                  for robot, run in sr]
+        uni = evaluate_policy(teacher, sr_robots, episodes=1, deterministic=True)["mean_return"]
+        ablations["teacher_returns_on_sr_robots"] = {"sr_mlps": float(np.mean(sr_ret)), "universal": uni}
+        ablations["sr_robots"] = [Path(r).stem for r in sr_robots]
+        lap("ablation_teachers", t0)
+
+    # ---- inference cost (Table 7.1 shape), measured in this process at batch 1, one thread -------
+    t0 = time.perf_counter()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        from hyperpolicy.envs.locomotion.env import load_robot
+
+        cost_robot = max(sets["test"], key=lambda f: load_robot(f).num_limbs)  # the largest held-out robot
+        obs = robot_obs(cost_robot, "flat", teacher.config.task_overrides, teacher.bounds)
+        thesis = build_policy("modumorph", make_policy_config("modumorph", "thesis"))
+        thesis.eval()
+        cost = {"teacher_thesis": teacher_row("ModuMorph teacher, thesis size (untrained)", thesis, obs),
+                "teacher": teacher_row("MetaMorph* teacher (cpu preset)", teacher.policy, obs, teacher.normalize)}
+        from hyperpolicy.distill.train import load_student
+
+        for student in students:
+            run_s = load_student(work / "runs" / f"{student}_s0")
+            row_fn = specialist_row if student == "hyperdistill" else student_row
+            cost[student] = row_fn(LABELS[student], run_s, cost_robot)
+    finally:
+        torch.set_num_threads(threads)
+    lap("cost", t0)
+
+    # ---- summary ----------------------------------------------------------------------------------
+    summary = {}
+    for s, seeds in results["students"].items():
+        summary[s] = {k: _ms([seeds[i][k] for i in seeds]) for k in ("train", "test")}
+    hd = cost.get("hyperdistill")
+    targets = {}
+    if hd:
+        targets = {
+            "flops_ratio_thesis_teacher": cost["teacher_thesis"]["flops_counter"] / hd["flops_counter"],
+            "flops_ratio_thesis_teacher_max_limbs": cost["teacher_thesis"]["flops_counter"]
+            / hd["flops_analytic_max_limbs"],
+            "flops_ratio_cpu_teacher": cost["teacher"]["flops_counter"] / hd["flops_counter"],
+            "latency_ratio_cpu_teacher_eager_over_numpy": cost["teacher"]["eager_us"] / hd["numpy_us"],
+            "latency_ratio_thesis_teacher_eager_over_numpy": cost["teacher_thesis"]["eager_us"] / hd["numpy_us"],
+        }
+        if "hyperdistill" in summary:
+            for k in ("train", "test"):
+                targets[f"return_ratio_{k}"] = summary["hyperdistill"][k][0] / results["teacher"][k]
+    payload = {
+        "command": "hyperpolicy bench hyperdistill " + " ".join(
+            f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
+            if k not in ("func", "command", "bench") and v not in (False, None)),
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
+        "machine": f"{platform.processor() or platform.machine()}, 2-core CPU, no GPU",
+        "settings": {"task": "flat", "teacher": str(teacher_dir), "teacher_policy": teacher.config.policy,
+                     "train_robots": len(sets["train"]), "test_robots": len(sets["test"]),
+                     "pd_robots": {f"{m}x": len(r) for m, r in pd.items()}, "transitions": args.transitions,
+                     "samples": args.samples, "ablation_samples": args.ablation_samples,
+                     "batch_size": args.batch_size, "seeds": args.seeds, "hnrl_steps": args.hnrl_steps,
+                     "cost_robot": Path(cost_robot).stem, "cost_robot_limbs": load_robot(cost_robot).num_limbs},
+        "teacher": results["teacher"], "summary": summary, "results": results, "ablations": ablations,
+        "cost": cost, "targets": targets, "timings_s": timings,
+        "total_minutes": (time.perf_counter() - t_start) / 60,
+    }
+    atomic_write_json(args.json, payload)
+    docs.mkdir(parents=True, exist_ok=True)
+    _plots(payload, work, docs, students)
+    atomic_write_text(docs / "hyperdistill.md", _markdown(payload, students))
+    (docs / "hyperdistill.json").write_text(json.dumps(payload, indent=2))
+    print(f"[bench] wrote {args.json}, {docs / 'hyperdistill.md'} in {payload['total_minutes']:.1f} min")
+    return 0
+
+
+def _label(s: str) -> str:
+    from hyperpolicy.distill.students import LABELS
+
+    return {**LABELS, "hn_rl": "HN-RL (PPO)"}.get(s, s)
+
+
+def _plots(p: dict, work: Path, docs: Path, students: list[str]) -> None:
+    from matplotlib.figure import Figure
+
+    from hyperpolicy.analysis.curves import plot_curves
+    from hyperpolicy.utils.io import atomic_path
+
+    # returns
+    names = ["teacher", *p["summary"]]
+    fig = Figure(figsize=(9, 4), layout="constrained")
+    ax = fig.add_subplot()
+    x = np.arange(len(names))
+    for i, (k, lab) in enumerate((("train", "training robots"), ("test", "held-out robots"))):
+        means = [p["teacher"][k] if n == "teacher" else p["summary"][n][k][0] for n in names]
+        stds = [0 if n == "teacher" else p["summary"][n][k][1] for n in names]
+        ax.bar(x + (i - 0.5) * 0.38, means, 0.38, yerr=stds, label=lab, capsize=3)
+    ax.set_xticks(x, ["teacher" if n == "teacher" else _label(n) for n in names], rotation=20, ha="right")
+    ax.set_ylabel("episode return (flat)")
+    ax.legend()
+    ax.set_title("Returns: mean ± std over seeds, one deterministic episode per robot")
+    with atomic_path(docs / "hyperdistill_returns.png") as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    # cost
+    rows = list(p["cost"].values())
+    fig = Figure(figsize=(10, 4), layout="constrained")
+    for j, (key, lab) in enumerate((("flops_counter", "FLOPs per control step"), ("eager_us", "eager latency (us)"))):
+        ax = fig.add_subplot(1, 2, j + 1)
+        ax.barh([r["method"] for r in rows], [r[key] for r in rows])
+        ax.set_xscale("log")
+        ax.set_title(lab)
+        if j:
+            ax.set_yticks([])
+    with atomic_path(docs / "hyperdistill_cost.png") as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    # ablations
+    abl = {k: v for k, v in p["ablations"].items() if isinstance(v, dict) and "train" in v}
+    if abl:
+        fig = Figure(figsize=(9, 4), layout="constrained")
+        ax = fig.add_subplot()
+        x = np.arange(len(abl))
+        ax.bar(x - 0.19, [v["train"] for v in abl.values()], 0.38, label="training robots")
+        ax.bar(x + 0.19, [v["test"] for v in abl.values()], 0.38, label="held-out robots")
+        ax.set_xticks(x, list(abl), rotation=20, ha="right")
+        ax.set_ylabel("episode return")
+        ax.legend()
+        ax.set_title("HyperDistill ablations (seed 0)")
+        with atomic_path(docs / "hyperdistill_ablations.png") as tmp:
+            fig.savefig(tmp, format="png", dpi=110)
+    groups = {_label(s): sorted((work / "runs").glob(f"{s}_s*")) for s in students}
+    plot_curves({k: v for k, v in groups.items() if v}, docs / "hyperdistill_loss.png", metric="loss", x="epoch",
+                title="distillation loss (KL, mean ± std over seeds)")
+
+
+def _fmt(v, d: int = 1) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, list):
+        return f"{v[0]:.{d}f} ± {v[1]:.{d}f}"
+    return f"{v:,.{d}f}"
+
+
+def _markdown(p: dict, students: list[str]) -> str:
+    s, c, t = p["settings"], p["cost"], p["targets"]
+    hd = c.get("hyperdistill")
+    lines = [
+        "# HyperDistill: teacher vs generated specialists (flat terrain)", "",
+        f"Produced by `{p['command']}` on {p['date']} ({p['machine']}); total {p['total_minutes']:.0f} min.", "",
+        f"Teacher: `{s['teacher']}` ({s['teacher_policy']}, `cpu` preset, trained by `hyperpolicy bench modumorph`). "
+        f"{s['train_robots']} training robots, {s['test_robots']} held-out robots of unseen topology. PD robots = "
+        f"training robots + 1-3-mutation variants ({', '.join(f'{k}: {v}' for k, v in s['pd_robots'].items())}); "
+        f"{s['transitions']:,} teacher transitions per dataset (equal across PD sizes). Every student: "
+        f"{s['samples']:,} distillation samples, batch {s['batch_size']}, Adam 3e-4, clip 0.5, {s['seeds']} seeds, "
+        f"KL(teacher || student) with the teacher's std. HN-RL: {s['hnrl_steps']:,} PPO steps (the teacher's budget).",
+        "",
+        "## Inference cost (shape of thesis Table 7.1)", "",
+        f"Measured in one process, batch 1, one thread, on held-out robot `{s['cost_robot']}` "
+        f"({s['cost_robot_limbs']} limbs; Transformers always run the 12 padded tokens). FLOPs: analytic 2·M·N per "
+        "linear layer and torch's FlopCounterMode (generation excluded). Latency: median per control step.", "",
+        "| method | params per step | params total | FLOPs (analytic) | FLOPs (counter) | eager (µs) | numpy (µs) "
+        "| onnxruntime (µs) | generation (FLOPs / µs, once per robot) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in c.values():
+        gen = (f"{r['generation_flops'] / 1e6:.1f}M / {r['generation_us']:.0f}" if r.get("generation_flops") else "–")
+        onnx = _fmt(r["onnx_us"], 0) if r["onnx_us"] is not None else f"n/a ({r.get('onnx_note', '')})"
+        lines.append(f"| {r['method']} | {r['params_per_step'] / 1e6:.3f}M | {r['params_total'] / 1e6:.3f}M | "
+                     f"{_fmt(r['flops_analytic'] / 1e6 if r['flops_analytic'] else None, 2)}M | "
+                     f"{r['flops_counter'] / 1e6:.2f}M | {_fmt(r['eager_us'], 0)} | {_fmt(r['numpy_us'], 0)} | "
+                     f"{onnx} | {gen} |")
+    if hd:
+        lines += ["", "HyperDistill 'params per step' is the generated base MLP of this robot; 'params total' is the "
+                  "hypernetwork. ModuMorph 'params per step' counts the generated per-limb layers instead of the HN.",
+                  "", "## Targets", "",
+                  "| target | measured | met |", "| --- | ---: | :---: |",
+                  f"| FLOPs thesis-size teacher / specialist >= 60x | {t['flops_ratio_thesis_teacher']:.0f}x "
+                  f"({t['flops_ratio_thesis_teacher_max_limbs']:.0f}x vs a 12-limb specialist) | "
+                  f"{'yes' if t['flops_ratio_thesis_teacher'] >= 60 else 'no'} |",
+                  f"| (cpu teacher / specialist FLOPs, for reference) | {t['flops_ratio_cpu_teacher']:.1f}x | |",
+                  f"| teacher eager / numpy specialist latency >= 50x, thesis-size teacher | "
+                  f"{t['latency_ratio_thesis_teacher_eager_over_numpy']:.0f}x | "
+                  f"{'yes' if t['latency_ratio_thesis_teacher_eager_over_numpy'] >= 50 else 'no'} |",
+                  f"| same, cpu teacher | {t['latency_ratio_cpu_teacher_eager_over_numpy']:.0f}x | "
+                  f"{'yes' if t['latency_ratio_cpu_teacher_eager_over_numpy'] >= 50 else 'no'} |"]
+        for k, lab in (("train", "training"), ("test", "held-out")):
+            if f"return_ratio_{k}" in t:
+                v = t[f"return_ratio_{k}"]
+                lines.append(f"| specialist return >= 90% of the teacher's, {lab} robots | {100 * v:.0f}% | "
+                             f"{'yes' if v >= 0.9 else 'no'} |")
+    lines += ["", "## Returns", "", "One deterministic episode per robot (1000 steps), mean over robots; students "
+              "mean ± std over seeds. HyperDistill is evaluated as deployed: the HN is called once per robot and the "
+              "generated base MLP runs in the numpy runtime.", "",
+              "| method | training robots | held-out robots (zero-shot) |", "| --- | ---: | ---: |",
+              f"| teacher | {_fmt(p['teacher']['train'])} | {_fmt(p['teacher']['test'])} |"]
+    for name, r in p["summary"].items():
+        lines.append(f"| {_label(name)} | {_fmt(r['train'])} | {_fmt(r['test'])} |")
+    a = p["ablations"]
+    if a:
+        lines += ["", "## Ablations (HyperDistill, seed 0, "
+                  f"{s['ablation_samples']:,} samples; teacher choice {s['ablation_samples'] // 2:,})", "",
+                  "| variant | training robots | held-out robots |", "| --- | ---: | ---: |"]
+        for k, v in a.items():
+            if isinstance(v, dict) and "train" in v:
+                lines.append(f"| {k} | {_fmt(v['train'])} | {_fmt(v['test'])} |")
+        if "teacher_returns_on_sr_robots" in a:
+            tr = a["teacher_returns_on_sr_robots"]
+            lines += ["", f"Teacher choice uses robots {', '.join(a['sr_robots'])}: their single-robot MLP teachers "
+                      f"(SR-fair runs of bench modumorph) return {tr['sr_mlps']:.1f} on average, the universal teacher "
+                      f"{tr['universal']:.1f}; 'training robots' are these robots. pd_Nx: N x the training robots at "
+                      "equal total transitions; no_dropout: context dropout 0 instead of 0.1; encoder_*: MLP or GNN "
+                      "context encoder instead of the 1-layer Transformer (pd_10x)."]
+    lines += ["", "![returns](hyperdistill_returns.png)", "", "![cost](hyperdistill_cost.png)", ""]
+    if a:
+        lines += ["![ablations](hyperdistill_ablations.png)", ""]
+    lines += ["![distillation loss](hyperdistill_loss.png)", "",
+              "Timings (s): " + ", ".join(f"{k} {v:.0f}" for k, v in p["timings_s"].items()), ""]
+    return "\n".join(lines) + "\n"

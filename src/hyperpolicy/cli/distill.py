@@ -1,0 +1,129 @@
+"""HyperDistill commands: ``robots``-free steps of the pipeline.
+
+    hyperpolicy pd       --robots TRAIN --variants-per-robot 9 --out PD         PD robots (mutants)
+    hyperpolicy collect  --teacher RUN --robots PD --transitions-per-robot N --out DATA
+    hyperpolicy distill  --data DATA --student hyperdistill --out RUN [--eval-robots ...]
+    hyperpolicy export   --run RUN --robot ROBOT.xml --format npz|onnx|safetensors --out FILE
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hyperpolicy.cli import CLIError
+from hyperpolicy.cli.train import _json_arg, robot_files
+
+
+def register(sub) -> None:
+    from hyperpolicy.distill.config import DISTILL_PRESETS
+    from hyperpolicy.distill.export import FORMATS
+    from hyperpolicy.distill.students import STUDENTS
+
+    p = sub.add_parser("pd", help="policy-distillation robots: the training robots + 1-3-mutation variants")
+    p.add_argument("--robots", required=True, help="training robot set (DIR/xml/*.xml)")
+    p.add_argument("--variants-per-robot", type=int, default=9)
+    p.add_argument("--no-originals", action="store_true", help="leave the training robots out")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output robot-set directory (must not exist)")
+    p.set_defaults(func=pd_cmd)
+
+    p = sub.add_parser("collect", help="roll out a teacher on robots and store distillation data")
+    p.add_argument("--teacher", required=True, help="trained PPO run directory")
+    p.add_argument("--robots", required=True, help="robot set, folder of XMLs or one XML")
+    p.add_argument("--transitions-per-robot", type=int, default=8000, help="(thesis: 8000)")
+    p.add_argument("--envs-per-robot", type=int, default=4)
+    p.add_argument("--robots-per-batch", type=int, default=16, help="robots simulated together")
+    p.add_argument("--deterministic", action="store_true", help="execute the teacher's mean, not samples")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="dataset directory")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted collection in --out")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=collect_cmd)
+
+    p = sub.add_parser("distill", help="train a student on distillation data (torchrun for DDP)")
+    p.add_argument("--data", required=True)
+    p.add_argument("--student", choices=sorted(STUDENTS), default="hyperdistill")
+    p.add_argument("--preset", choices=sorted(DISTILL_PRESETS), default="cpu",
+                   help="epochs and batch: thesis = 150 x 5120, cpu = 20 x 1024 (default %(default)s)")
+    p.add_argument("--epochs", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=None)
+    p.add_argument("--student-config", default=None, help='JSON object of student policy config overrides')
+    p.add_argument("--config", default=None, help='JSON object of DistillConfig overrides')
+    p.add_argument("--eval-robots", default=None, help="training robots to evaluate in simulation")
+    p.add_argument("--heldout-robots", default=None, help="held-out robots to evaluate zero-shot")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.add_argument("--resume", action="store_true")
+    p.set_defaults(func=distill_cmd)
+
+    p = sub.add_parser("export", help="generate a robot's specialist MLP once and write it")
+    p.add_argument("--run", required=True, help="distillation run (hyperdistill student)")
+    p.add_argument("--robot", required=True, help="robot MJCF (seen in training or not)")
+    p.add_argument("--format", choices=FORMATS, default="npz")
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=export_cmd)
+
+
+def pd_cmd(args) -> int:
+    from hyperpolicy.distill.pd import PDConfig, make_pd_robots
+    from hyperpolicy.morphology.design import load_robot_set, write_robot_set
+
+    if Path(args.out).exists():
+        raise CLIError(f"--out {args.out} already exists")
+    cfg = PDConfig(variants_per_robot=args.variants_per_robot, include_originals=not args.no_originals,
+                   seed=args.seed)
+    train = load_robot_set(args.robots)
+    robots, log = make_pd_robots(train, cfg)
+    write_robot_set(args.out, robots, seed=args.seed,
+                    provenance={"command": "pd", "source": str(args.robots), "config": cfg.__dict__, "mutants": log})
+    print(f"wrote {len(robots)} PD robots ({len(log)} mutants of {len(train)} robots) to {args.out}")
+    return 0
+
+
+def collect_cmd(args) -> int:
+    from hyperpolicy.distill.collect import collect
+    from hyperpolicy.rl.evaluate import load_run
+
+    teacher = load_run(args.teacher)
+    collect(teacher, robot_files(args.robots), args.transitions_per_robot, args.out,
+            envs_per_robot=args.envs_per_robot, robots_per_batch=args.robots_per_batch, seed=args.seed,
+            deterministic=args.deterministic, resume=args.resume, progress=not args.no_progress)
+    return 0
+
+
+def distill_cmd(args) -> int:
+    from hyperpolicy.distill.config import DISTILL_PRESETS, DistillConfig
+    from hyperpolicy.distill.train import dist_info, distill
+
+    out = Path(args.out)
+    if args.resume:
+        if not (out / "config.json").exists():
+            raise CLIError(f"--resume: {out} holds no run (no config.json)")
+        cfg = DistillConfig.load(out / "config.json")
+    else:
+        d = {**DISTILL_PRESETS[args.preset], "data": args.data, "student": args.student, "seed": args.seed,
+             "student_overrides": _json_arg(args.student_config, "--student-config")}
+        for k in ("epochs", "batch_size"):
+            if getattr(args, k) is not None:
+                d[k] = getattr(args, k)
+        if args.eval_robots:
+            d["eval_robots"] = tuple(robot_files(args.eval_robots))
+        if args.heldout_robots:
+            d["heldout_robots"] = tuple(robot_files(args.heldout_robots))
+        cfg = DistillConfig.from_dict({**d, **_json_arg(args.config, "--config")})
+    distill(cfg, out, resume=args.resume)
+    if dist_info()[0] == 0:
+        print(f"run written to {out}")
+    return 0
+
+
+def export_cmd(args) -> int:
+    from hyperpolicy.distill.export import export
+    from hyperpolicy.distill.train import load_student
+
+    run = load_student(args.run)
+    path, meta = export(run, args.robot, args.out, args.format)
+    print(f"wrote {path}: specialist for '{meta['robot']}' ({meta['num_limbs']} limbs, "
+          f"{len(meta['actuator_names'])} actuators, base MLP {meta['hidden']}), generated in "
+          f"{meta['generation_seconds'] * 1e3:.1f} ms")
+    return 0

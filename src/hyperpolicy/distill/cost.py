@@ -1,0 +1,188 @@
+"""Inference cost of teachers, students and specialists on one robot at batch 1 (thesis Table 7.1).
+
+Columns: parameters that run per control step (and all trainable ones), FLOPs per step (analytic
+2 M N counting and torch's FlopCounterMode), median batch-1 latency per control step for torch eager,
+the numpy runtime and onnxruntime, and the cost of the one generation call per robot.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_PROPRIO, OBS_STATE_MASK
+from hyperpolicy.nn.flops import count_params, measured_flops, transformer_flops
+
+
+def median_us(fn, n: int = 300, warmup: int = 20) -> float:
+    """Median wall time of ``fn()`` in microseconds (single thread is the caller's choice)."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(n):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return float(np.median(times) * 1e6)
+
+
+def robot_obs(robot: str | Path, task: str, task_overrides: dict, bounds) -> dict[str, np.ndarray]:
+    """One reset observation of ``robot`` (batch 1)."""
+    from hyperpolicy.envs.locomotion import LocomotionEnv
+
+    env = LocomotionEnv(str(robot), task, task_overrides, context_bounds=bounds)
+    try:
+        obs, _ = env.reset(seed=0)
+    finally:
+        env.close()
+    return {k: v[None] for k, v in obs.items()}
+
+
+def transformer_analytic_flops(cfg, fa: bool = False) -> int:
+    """2 M N FLOPs of a TransformerLimbNet actor over all ``max_limbs`` tokens (padding included)."""
+    in_dim = cfg.state_dim + cfg.context_dim
+    f = transformer_flops(cfg.max_limbs, cfg.d_model, cfg.d_ff, cfg.n_layers, in_dim, cfg.max_joints,
+                          qk_dim=getattr(cfg, "fa_hidden", None) if fa else None)
+    if fa:  # fixed attention: q/k come from the precomputed context embedding -> part of generation
+        f -= cfg.n_layers * 2 * getattr(cfg, "fa_hidden", cfg.d_model) * cfg.d_model * 2 * cfg.max_limbs
+    return f
+
+
+def _onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], names: list[str]) -> tuple[float | None, str]:
+    """(median onnxruntime latency in us, note). None with the reason if the graph does not export."""
+    import onnxruntime as ort
+
+    with tempfile.TemporaryDirectory() as d:
+        path = str(Path(d) / "m.onnx")
+        try:
+            torch.onnx.export(module, inputs, path, input_names=names, output_names=["action"], dynamo=False,
+                              opset_version=17)
+        except Exception as e:  # exporter limitations (e.g. torch.unique) are reported, not hidden
+            return None, f"export failed: {type(e).__name__}: {str(e).splitlines()[0][:120]}"
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        sess = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+        feed = {n: x.numpy() for n, x in zip(names, inputs)}
+        return median_us(lambda: sess.run(None, feed)), ""
+
+
+class _ActorWrapper(torch.nn.Module):
+    """A policy's ``action_mean`` as a function of plain tensors (for ONNX export)."""
+
+    def __init__(self, policy: torch.nn.Module, keys: list[str], extra: dict[str, torch.Tensor]):
+        super().__init__()
+        self.policy, self.keys, self.extra = policy, keys, extra
+
+    def forward(self, *xs):
+        return self.policy.action_mean({**self.extra, **dict(zip(self.keys, xs))})
+
+
+@torch.no_grad()
+def policy_row(name: str, policy: torch.nn.Module, actor: torch.nn.Module, obs: dict[str, torch.Tensor],
+               analytic: int | None, generate=None) -> dict[str, Any]:
+    """Cost row of a torch policy: ``policy.action_mean(obs)`` on a batch-1 obs dict."""
+    action_mean = policy.action_mean
+    row: dict[str, Any] = {"method": name, "params_total": count_params(actor), "params_per_step": count_params(actor),
+                           "flops_analytic": analytic, "flops_counter": measured_flops(lambda: action_mean(obs)),
+                           "eager_us": median_us(lambda: action_mean(obs)), "numpy_us": None}
+    keys = [OBS_PROPRIO, OBS_CONTEXT]
+    wrapper = _ActorWrapper(policy, keys, {k: v for k, v in obs.items() if k not in keys})
+    row["onnx_us"], row["onnx_note"] = _onnx_latency(wrapper, tuple(obs[k] for k in keys), keys)
+    if generate is not None:
+        row["generation_flops"] = measured_flops(generate)
+        row["generation_us"] = median_us(generate, n=30, warmup=3)
+        # a generating policy re-generates every call; its deployed cost per step is without generation
+        row["flops_counter"] -= row["generation_flops"]
+    return row
+
+
+@torch.no_grad()
+def teacher_row(name: str, policy, obs_np: dict[str, np.ndarray], normalize=None) -> dict[str, Any]:
+    """Cost of a PPO teacher's actor (``policy`` an ActorCritic) at batch 1."""
+    o = normalize(obs_np) if normalize else obs_np
+    obs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()}
+    actor, cfg = policy.actor, policy.config
+    fa, hn = getattr(actor, "fa", False), getattr(actor, "hn", False)
+    analytic = transformer_analytic_flops(cfg, fa) if hasattr(cfg, "d_model") else None
+    gen = (lambda: actor.generate(obs, ~obs["limb_mask"].bool())) if (fa or hn) else None
+    row = policy_row(name, policy, actor, obs, analytic, gen)
+    if hn:  # per step only the generated embedding/decoder of this robot run, not the HN itself
+        row["params_per_step"] = (count_params(actor) - count_params(actor.hn_context) - count_params(actor.hn_head)
+                                  - (count_params(actor.fa_context) if fa else 0)
+                                  + sum(s.numel for s in actor.hn_head.specs.values()) * cfg.max_limbs)
+    return row
+
+
+@torch.no_grad()
+def specialist_row(name: str, run, robot: str | Path) -> dict[str, Any]:
+    """Cost of a HyperDistill specialist for ``robot``: generation once, then the base MLP only."""
+    import onnxruntime as ort
+
+    from hyperpolicy.distill.export import SpecialistModule, generate_specialist, write_specialist
+    from hyperpolicy.distill.students import flops_per_step_mlp, robot_table
+    from hyperpolicy.envs.locomotion.env import load_robot
+    from hyperpolicy.runtime import Specialist
+
+    arrays, meta = generate_specialist(run, robot)
+    sp = Specialist(arrays, meta)
+    module = SpecialistModule(arrays, meta).eval()
+    obs = robot_obs(robot, run.task, run.task_overrides, None)
+    state = obs[OBS_PROPRIO][0, : sp.n].astype(np.float32)
+    x = torch.from_numpy(state)[None]
+    net, cfg = run.student.actor, run.student.config
+    table = robot_table([load_robot(robot)], run.bounds, cfg.max_limbs, cfg.max_joints, [robot])
+    ctx, lm, par = (torch.from_numpy(table.context), torch.from_numpy(table.limb_mask), torch.from_numpy(table.parent))
+    row = {"method": name, "params_total": count_params(net), "params_per_step": sp.num_params,
+           "flops_analytic": sp.flops, "flops_analytic_max_limbs": flops_per_step_mlp(cfg),
+           "flops_counter": measured_flops(lambda: module(x)),
+           "eager_us": median_us(lambda: module(x)), "numpy_us": median_us(lambda: sp.forward(state), n=2000)}
+    with tempfile.TemporaryDirectory() as d:
+        path = write_specialist(arrays, meta, Path(d) / "s.onnx", "onnx")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        feed = {"state": x.numpy()}
+        row["onnx_us"], row["onnx_note"] = median_us(lambda: sess.run(None, feed)), ""
+    row["generation_flops"] = measured_flops(lambda: net.generate(ctx, lm, par))
+    row["generation_us"] = median_us(lambda: net.generate(ctx, lm, par), n=30, warmup=3)
+    row["num_limbs"] = sp.n
+    return row
+
+
+@torch.no_grad()
+def student_row(name: str, run, robot: str | Path) -> dict[str, Any]:
+    """Cost of a non-generating student (Transformer or MLP) on ``robot`` at batch 1."""
+    from hyperpolicy.distill.students import robot_table
+    from hyperpolicy.envs.locomotion.env import load_robot
+    from hyperpolicy.policies.hyperdistill import HyperDistillNet
+
+    if isinstance(run.student.actor, HyperDistillNet):
+        return specialist_row(name, run, robot)
+    cfg = run.student.config
+    o = robot_obs(robot, run.task, run.task_overrides, None)
+    table = robot_table([load_robot(robot)], run.bounds, cfg.max_limbs, cfg.max_joints, [robot])
+    if run.norm is not None:
+        o[OBS_PROPRIO] = run.norm.normalize(o[OBS_PROPRIO], o[OBS_STATE_MASK]).astype(np.float32)
+    o[OBS_CONTEXT] = table.context
+    obs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()}
+    actor = run.student.actor
+    fa, hn = getattr(actor, "fa", False), getattr(actor, "hn", False)
+    if hasattr(cfg, "d_model"):
+        analytic = transformer_analytic_flops(cfg, fa)
+    else:
+        from hyperpolicy.nn.flops import mlp_flops
+
+        per_limb = cfg.state_dim + (cfg.context_dim if cfg.use_context else 0)
+        analytic = mlp_flops([cfg.max_limbs * per_limb + cfg.heightmap_dim, *cfg.hidden, cfg.max_limbs * cfg.max_joints])
+    gen = (lambda: actor.generate(obs, ~obs["limb_mask"].bool())) if (fa or hn) else None
+    row = policy_row(name, run.student, actor, obs, analytic, gen)
+    if hn:
+        row["params_per_step"] = (count_params(actor) - count_params(actor.hn_context) - count_params(actor.hn_head)
+                                  - (count_params(actor.fa_context) if fa else 0)
+                                  + sum(s.numel for s in actor.hn_head.specs.values()) * cfg.max_limbs)
+    return row
