@@ -23,6 +23,8 @@ def small_config(name, **kw):
     extra = {} if name in ("mlp", "multi_robot_mlp") else SMALL
     if name in ("mlp", "multi_robot_mlp"):
         extra = {"hidden": (32, 32)}
+    if name == "hyperdistill":
+        extra = {"base_hidden": (32, 32), "embed_dim": 16, "encoder_ff": 32}
     return make_policy_config(name, **{**extra, **kw})
 
 

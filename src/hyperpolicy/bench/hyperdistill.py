@@ -90,7 +90,8 @@ def _pd_set(work: Path, train_dir: Path, variants: int) -> list[str]:
 def _collect(teacher, robots: list[str], per_robot: int, out: Path) -> Path:
     from hyperpolicy.distill.collect import collect
 
-    done = (out / "manifest.json").exists() and len(json.loads((out / "manifest.json").read_text())["chunks"]) == len(robots)
+    manifest = out / "manifest.json"
+    done = manifest.exists() and len(json.loads(manifest.read_text())["chunks"]) == len(robots)
     if not done:
         collect(teacher, robots, per_robot, out, resume=(out / "manifest.json").exists(), progress=False,
                 robots_per_batch=16)
@@ -220,7 +221,8 @@ def run(args) -> int:
                     "encoder_mlp": (data[10], {"encoder": "mlp"}), "encoder_gnn": (data[10], {"encoder": "gnn"})}
         for name, (d, ov) in variants.items():
             t0 = time.perf_counter()
-            rd = _distill(d, "hyperdistill", 0, args.ablation_samples, args.batch_size, work / "runs" / f"abl_{name}", ov)
+            rd = _distill(d, "hyperdistill", 0, args.ablation_samples, args.batch_size,
+                          work / "runs" / f"abl_{name}", ov)
             ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sets).items()}
             lap(f"ablation_{name}", t0)
             print(f"[bench] ablation {name}: {ablations[name]}")
@@ -237,7 +239,8 @@ def run(args) -> int:
         universal = _collect(teacher, sr_robots, per_robot, work / "data" / "universal_sr_robots")
         sub = {"train": sr_robots, "test": sets["test"]}
         for name, d in (("teacher_sr_mlps", merged), ("teacher_universal", universal)):
-            rd = _distill(d, "hyperdistill", 0, args.ablation_samples // 2, args.batch_size, work / "runs" / f"abl_{name}")
+            rd = _distill(d, "hyperdistill", 0, args.ablation_samples // 2, args.batch_size,
+                          work / "runs" / f"abl_{name}")
             ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sub).items()}
             print(f"[bench] ablation {name}: {ablations[name]}")
         sr_ret = [evaluate_policy(load_run(run), [robot], episodes=1, deterministic=True)["mean_return"]

@@ -68,6 +68,12 @@ def register(sub) -> None:
     e.add_argument("--json", default=None, help="write the results here")
     e.set_defaults(func=eval_cmd)
 
+    k = sub.add_parser("pack-run", help="weights-only copy of a trained run to ship (no optimizer state)")
+    k.add_argument("--run", required=True)
+    k.add_argument("--out", required=True, help="output directory (must not exist)")
+    k.add_argument("--command", default=None, help="the command that trained the run, recorded in the summary")
+    k.set_defaults(func=pack_cmd)
+
 
 def train_cmd(args) -> int:
     from hyperpolicy.policies.base import from_dict
@@ -118,6 +124,17 @@ def eval_cmd(args) -> int:
           f"control step, {cost['generation_flops']:,} FLOPs per generation call (once per robot)")
     if args.json:
         atomic_write_json(args.json, {"run": str(args.run), "robots": str(args.robots), **res, "cost": cost})
+
+
+def pack_cmd(args) -> int:
+    from hyperpolicy.rl.evaluate import pack_run
+
+    if Path(args.out).exists():
+        raise CLIError(f"--out {args.out} already exists")
+    out = pack_run(args.run, args.out, args.command)
+    size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
+    print(f"packed {args.run} into {out} ({size / 1e6:.2f} MB)")
+    return 0
 
 
 def inference_cost(run, robot: str, task: str | None = None) -> dict[str, int]:

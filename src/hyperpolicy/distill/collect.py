@@ -26,7 +26,7 @@ from hyperpolicy.envs.locomotion.keys import (
     OBS_STATE_MASK,
 )
 from hyperpolicy.rl.evaluate import LoadedRun
-from hyperpolicy.utils.io import sha256_file
+from hyperpolicy.utils.io import sha256_file, torch_threads
 
 
 def _new_manifest(teacher: LoadedRun, robot_files: list[Path], n: int, seed: int, env: BatchedLocomotionEnv,
@@ -73,7 +73,8 @@ def collect(teacher: LoadedRun, robot_files: list[str | Path], transitions_per_r
     steps = math.ceil(transitions_per_robot / envs_per_robot)
     if (out / "manifest.json").exists():
         if not resume:
-            raise FileExistsError(f"{out} already holds a dataset; pass --resume to continue it or choose another --out")
+            raise FileExistsError(f"{out} already holds a dataset; pass --resume to continue it or choose "
+                                  "another --out")
         manifest = read_manifest(out)
         if [r["name"] for r in manifest["robots"]] != [f.stem for f in files]:
             raise DistillDataError(f"{out / 'manifest.json'}: field 'robots' lists other robots than --robots")
@@ -94,6 +95,17 @@ def collect(teacher: LoadedRun, robot_files: list[str | Path], transitions_per_r
     _save_teacher_normalizer(teacher, out)
     std = teacher.policy.log_std.exp().detach().numpy().astype(np.float32)  # (A,)
     bar = tqdm(total=len(todo) * steps * envs_per_robot, unit="tr", desc="collect", disable=not progress)
+    with torch_threads(1):  # the env workers need the cores (see torch_threads)
+        _collect_groups(teacher, files, todo, steps, envs_per_robot, robots_per_batch, seed, deterministic,
+                        transitions_per_robot, std, out, manifest, bar)
+    bar.close()
+    manifest = read_manifest(out)
+    log(f"[collect] {out}: {len(manifest['chunks'])} robots x {transitions_per_robot} transitions")
+    return out
+
+
+def _collect_groups(teacher, files, todo, steps, envs_per_robot, robots_per_batch, seed, deterministic,
+                    transitions_per_robot, std, out, manifest, bar) -> None:
     for g in range(0, len(todo), robots_per_batch):
         group = todo[g: g + robots_per_batch]
         assign = [r for r in range(len(group)) for _ in range(envs_per_robot)]
@@ -118,8 +130,11 @@ def collect(teacher: LoadedRun, robot_files: list[str | Path], transitions_per_r
                     buf["heightmap"][t] = obs[OBS_HEIGHTMAP]
                 with torch.no_grad():
                     o = {k: torch.from_numpy(v) for k, v in teacher.normalize(obs).items()}
-                    mean = teacher.policy.action_mean(o)
-                    actions = mean if deterministic else teacher.policy.act(o, generator=gen)[0]
+                    mean = teacher.policy.action_mean(o)  # (N, A), padded slots 0
+                    actions = mean
+                    if not deterministic:  # a sample of the teacher's Gaussian (actor only, no critic pass)
+                        noise = torch.randn(mean.shape, generator=gen, dtype=mean.dtype)
+                        actions = (mean + noise * teacher.policy.log_std.exp()) * o[OBS_ACTION_MASK].to(mean.dtype)
                 buf["action_mean"][t] = mean.numpy()
                 obs, _, _, _, _ = env.step(actions.numpy())
                 bar.update(N)
@@ -137,6 +152,3 @@ def collect(teacher: LoadedRun, robot_files: list[str | Path], transitions_per_r
             entry = write_chunk(out, files[rid].stem, arrays)
             manifest["chunks"].append({"robot": rid, **entry})
             write_manifest(out, manifest)
-    bar.close()
-    log(f"[collect] {out}: {len(manifest['chunks'])} robots x {transitions_per_robot} transitions")
-    return out

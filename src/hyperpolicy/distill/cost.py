@@ -53,7 +53,8 @@ def transformer_analytic_flops(cfg, fa: bool = False) -> int:
     return f
 
 
-def _onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...], names: list[str]) -> tuple[float | None, str]:
+def _onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
+                  names: list[str]) -> tuple[float | None, str]:
     """(median onnxruntime latency in us, note). None with the reason if the graph does not export."""
     import onnxruntime as ort
 
@@ -178,7 +179,8 @@ def student_row(name: str, run, robot: str | Path) -> dict[str, Any]:
         from hyperpolicy.nn.flops import mlp_flops
 
         per_limb = cfg.state_dim + (cfg.context_dim if cfg.use_context else 0)
-        analytic = mlp_flops([cfg.max_limbs * per_limb + cfg.heightmap_dim, *cfg.hidden, cfg.max_limbs * cfg.max_joints])
+        analytic = mlp_flops([cfg.max_limbs * per_limb + cfg.heightmap_dim, *cfg.hidden,
+                              cfg.max_limbs * cfg.max_joints])
     gen = (lambda: actor.generate(obs, ~obs["limb_mask"].bool())) if (fa or hn) else None
     row = policy_row(name, run.student, actor, obs, analytic, gen)
     if hn:

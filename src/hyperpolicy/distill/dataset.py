@@ -151,7 +151,8 @@ def load_dataset(root: str | os.PathLike, verify: bool = True, robots: list[str]
     for f in files:
         if not f.exists():
             raise DistillDataError(f"{f}: robot file listed in the manifest is missing")
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("state", "action_mean", "action_std", "robot_id", "heightmap")}
+    fields = ("state", "action_mean", "action_std", "robot_id", "heightmap")
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in fields}
     for entry in m["chunks"]:
         rid = int(entry["robot"])
         if not 0 <= rid < R:
@@ -211,7 +212,8 @@ def merge_datasets(sources: list[str | os.PathLike], out: str | os.PathLike) -> 
                 raise DistillDataError(f"{Path(s) / 'manifest.json'}: field '{k}' is {m[k]!r}, but "
                                        f"{Path(sources[0]) / 'manifest.json'} has {manifests[0][k]!r}")
     merged = {**{k: manifests[0][k] for k in (*keys, "task_overrides")}, "format": FORMAT,
-              "teacher": {"merged_from": [{"data": str(s), "teacher": m["teacher"]} for s, m in zip(sources, manifests)],
+              "teacher": {"merged_from": [{"data": str(s), "teacher": m["teacher"]}
+                                          for s, m in zip(sources, manifests)],
                           "policy_config": None, "normalizer": "fitted on the merged states"},
               "transitions_per_robot": None, "robots": [], "chunks": []}
     (out / "robots").mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
 from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.policies.hyperdistill import OBS_PARENT, HyperDistillNet
+from hyperpolicy.utils.io import torch_threads
 
 
 def run_episodes(act, robots: list, task: str, task_overrides: dict, episodes: int = 1, seed: int = 12345,
@@ -32,11 +33,12 @@ def run_episodes(act, robots: list, task: str, task_overrides: dict, episodes: i
         obs, _ = env.reset(seed=seed)
         returns = np.full(len(assign), np.nan)
         lengths = np.zeros(len(assign), np.int64)
-        while np.isnan(returns).any():
-            obs, _, _, _, info = env.step(act(obs, assign))
-            first = info["done"] & np.isnan(returns)
-            returns[first] = info["episode_return"][first]
-            lengths[first] = info["episode_length"][first]
+        with torch_threads(1):  # leave the cores to the env workers
+            while np.isnan(returns).any():
+                obs, _, _, _, info = env.step(act(obs, assign))
+                first = info["done"] & np.isnan(returns)
+                returns[first] = info["episode_return"][first]
+                lengths[first] = info["episode_length"][first]
     finally:
         env.close()
     per_robot = {name: {"return": float(returns[assign == r].mean()), "length": float(lengths[assign == r].mean())}

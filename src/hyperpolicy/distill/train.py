@@ -201,11 +201,23 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
         if writer is not None:
             writer.close()
         if world > 1:
-            torch.distributed.barrier()
+            _check_ranks_agree(student, out, rank, world)
     finally:
         if started_dist:
             torch.distributed.destroy_process_group()
     return out
+
+
+def _check_ranks_agree(student: torch.nn.Module, out: Path, rank: int, world: int) -> None:
+    """DDP must keep every rank's parameters identical: gather a checksum per rank, record and check it."""
+    flat = torch.cat([p.detach().double().reshape(-1) for p in student.parameters()])
+    mine = torch.stack([flat.sum(), (flat * torch.arange(1, flat.numel() + 1, dtype=torch.float64)).sum()])
+    sums = [torch.zeros_like(mine) for _ in range(world)]
+    torch.distributed.all_gather(sums, mine)
+    if rank == 0:
+        atomic_write_json(out / "ddp_check.json", {"world_size": world, "checksums": [s.tolist() for s in sums]})
+    if any(not torch.equal(s, sums[0]) for s in sums):
+        raise RuntimeError(f"DDP ranks diverged: parameter checksums {[s.tolist() for s in sums]}")
 
 
 def _teacher_policy_config(manifest: dict) -> dict | None:

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
+from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.envs.locomotion.keys import OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.envs.normalizer import RunningNormalizer
 from hyperpolicy.morphology.features import ContextBounds
@@ -24,6 +25,7 @@ from hyperpolicy.policies import build_policy
 from hyperpolicy.policies.base import ActorCritic, from_dict
 from hyperpolicy.rl.checkpoint import CheckpointError, load_checkpoint, load_model_weights
 from hyperpolicy.rl.config import TrainConfig
+from hyperpolicy.utils.io import torch_threads
 
 
 @dataclass
@@ -83,13 +85,14 @@ def evaluate_policy(run: LoadedRun, robots: list, episodes: int = 1, determinist
         returns = np.full(len(assign), np.nan)
         lengths = np.zeros(len(assign), np.int64)
         gen = torch.Generator().manual_seed(seed)
-        while np.isnan(returns).any():
-            o = {k: torch.from_numpy(v) for k, v in run.normalize(obs).items()}
-            actions, _, _ = run.policy.act(o, deterministic=deterministic, generator=gen)
-            obs, _, _, _, info = env.step(actions.numpy())
-            first = info["done"] & np.isnan(returns)
-            returns[first] = info["episode_return"][first]
-            lengths[first] = info["episode_length"][first]
+        with torch_threads(1):  # leave the cores to the env workers
+            while np.isnan(returns).any():
+                o = {k: torch.from_numpy(v) for k, v in run.normalize(obs).items()}
+                actions, _, _ = run.policy.act(o, deterministic=deterministic, generator=gen)
+                obs, _, _, _, info = env.step(actions.numpy())
+                first = info["done"] & np.isnan(returns)
+                returns[first] = info["episode_return"][first]
+                lengths[first] = info["episode_length"][first]
     finally:
         env.close()
     per_robot = {}
@@ -100,3 +103,36 @@ def evaluate_policy(run: LoadedRun, robots: list, episodes: int = 1, determinist
     return {"per_robot": per_robot, "mean_return": float(np.mean([v["return"] for v in per_robot.values()])),
             "mean_length": float(np.mean([v["length"] for v in per_robot.values()])),
             "episodes_per_robot": episodes, "deterministic": deterministic, "iteration": run.iteration}
+
+
+def pack_run(run: str | Path, out: str | Path, command: str | None = None) -> Path:
+    """A weights-only copy of a trained run, small enough to ship: ``config.json``, ``context_bounds.json``,
+    the last checkpoint without optimizer state (``load_run`` works on it; ``--resume`` does not), and
+    ``training_summary.json`` (iterations, steps, first/last training return, the producing command, the
+    training robots' morphology hashes). Written atomically."""
+    import shutil
+
+    from hyperpolicy.morphology.design.robotset import morphology_hash
+    from hyperpolicy.rl.checkpoint import save_checkpoint
+    from hyperpolicy.utils.io import atomic_dir
+
+    run, out = Path(run), Path(out)
+    loaded = load_run(run)
+    ckpt = load_checkpoint(run)
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    if not rows:
+        raise CheckpointError(f"{run / 'metrics.jsonl'}: empty training log")
+    summary = {"source_run": str(run), "command": command, "policy": loaded.config.policy, "task": loaded.config.task,
+               "iterations": rows[-1]["iteration"], "global_steps": rows[-1]["global_step"],
+               "first_mean_return": rows[0].get("mean_return"), "last_mean_return": rows[-1].get("mean_return"),
+               "best_mean_return": max((r.get("mean_return") or float("-inf")) for r in rows),
+               "steps_per_s": float(np.mean([r["steps_per_s"] for r in rows])),
+               "robots": {Path(f).stem: morphology_hash(load_robot(f)) for f in loaded.config.robots
+                          if Path(f).exists()}}
+    with atomic_dir(out) as tmp:
+        shutil.copyfile(run / "config.json", tmp / "config.json")
+        shutil.copyfile(run / "context_bounds.json", tmp / "context_bounds.json")
+        save_checkpoint(tmp, ckpt["path"].name, loaded.policy, None, ckpt["extra"], ckpt["state"], keep=1)
+        (tmp / "training_summary.json").write_text(json.dumps(summary, indent=2))
+        (tmp / "metrics.jsonl").write_text((run / "metrics.jsonl").read_text())
+    return out

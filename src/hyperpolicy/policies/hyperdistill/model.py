@@ -1,7 +1,7 @@
 """HyperDistill student (thesis ch. 7): a hypernetwork that generates a compact base MLP per robot.
 
-    context (U, L, C) --encoder--> e (U, L, E) --dropout p--> HyperHead per limb   -> W_in[l], b_in[l], W_out[l], b_out[l]
-                                                   \\-- mean over real limbs --> HyperHead -> hidden W_k, b_k
+    context (U, L, C) --encoder--> e (U, L, E) --dropout p--> per-limb HyperHead -> W_in[l], b_in[l], W_out[l], b_out[l]
+                                                 \\-- mean over real limbs --> HyperHead -> hidden W_k, b_k
 
     base MLP of one robot (n real limbs, state s_l of width S):
         h_1 = ReLU( sum_l W_in[l] s_l + b_in[l] )          (H_1)       [+ shared height-map encoder, concatenated]
@@ -111,7 +111,8 @@ class BaseMLP:
     def limb_specs(self) -> dict[str, ParamSpec]:
         H1, HK = self.hidden[0], self.hidden[-1]
         # the first layer's fan-in is the whole padded state (L * S): its inputs are summed over limbs
-        return {"in.weight": ParamSpec((H1, self.S), "normal", fan_in=self.L * self.S), "in.bias": ParamSpec((H1,), "zeros"),
+        return {"in.weight": ParamSpec((H1, self.S), "normal", fan_in=self.L * self.S),
+                "in.bias": ParamSpec((H1,), "zeros"),
                 "out.weight": ParamSpec((self.J, HK), "normal"), "out.bias": ParamSpec((self.J,), "zeros")}
 
     def hidden_specs(self) -> dict[str, ParamSpec]:
