@@ -1,3 +1,5 @@
+"""``python -m hyperpolicy ...`` (also what ``torchrun -m hyperpolicy distill ...`` runs)."""
+
 import sys
 
 from hyperpolicy.cli import main

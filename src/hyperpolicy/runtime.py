@@ -17,7 +17,7 @@ Per control step (n limbs, S = 13 + 2 J state entries per limb, J joint slots pe
     s_l   = [pos - torso_xy, linvel, angvel, quat, (qpos_norm, qvel) x J]   (n, S)  from MjData
     x_l   = clip((s_l - mean_l) / std_l, +-clip), 0 where the slot is empty
     h     = ReLU(sum_l W_in[l] x_l + b_in)  ->  ReLU(W_k h + b_k) ...
-    a_l   = W_out[l] h + b_out[l]                                           (n, J)
+    a_l   = W_out[l] h + b_out[l]                                           (n, J), 0 on slots without actuator
     ctrl  = mid + half * a[action_slot]                                     one per actuator
 """
 
@@ -81,6 +81,11 @@ class Specialist:
         self._w_in = np.ascontiguousarray(self._w_in)
         self._w_out = np.ascontiguousarray(arr["out_weight"].transpose(2, 0, 1).reshape(self.hidden[-1], -1))
         self._b_out = arr["out_bias"].reshape(-1)
+        # slots without an actuator (the torso, unused joint slots) output 0, as in the student
+        self._slot_mask = np.zeros(self.n * self.J, np.float32)
+        self._slot_mask[arr["action_slot"].astype(np.int64)] = 1.0
+        self._w_out = self._w_out * self._slot_mask
+        self._b_out = self._b_out * self._slot_mask
         slot = arr["joint_slot"].astype(np.int64)
         self._qpos_idx = (slot // self.J) * self.S + 13 + 2 * (slot % self.J)  # into the flat (n*S) state
         self.body_ids = self.root_ids = self.qadr = self.dadr = self.actuator_ids = None

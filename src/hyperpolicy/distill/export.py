@@ -27,6 +27,7 @@ from hyperpolicy.distill.train import StudentRun
 from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.morphology.features import FeatureExtractor, check_padding
 from hyperpolicy.morphology.mjcf import compile_model
+from hyperpolicy.morphology.tree import MorphologyError
 from hyperpolicy.policies.hyperdistill import HyperDistillNet
 from hyperpolicy.runtime import FORMAT, Specialist
 from hyperpolicy.utils.io import atomic_path
@@ -49,8 +50,9 @@ def generate_specialist(run: StudentRun, robot: str | Path) -> tuple[dict[str, n
     morph = load_robot(robot)
     try:
         check_padding(morph, cfg.max_limbs, cfg.max_joints)
-    except ValueError as e:
-        raise type(e)(f"{robot}: {e} (the student supports {cfg.max_limbs} limbs x {cfg.max_joints} joints)") from e
+    except MorphologyError as e:
+        raise MorphologyError(str(robot), f"{e.reason}; this student supports at most {cfg.max_limbs} limbs with "
+                              f"{cfg.max_joints} joints each", e.body) from e
     table = robot_table([morph], run.bounds, cfg.max_limbs, cfg.max_joints, [robot])
     t0 = time.perf_counter()
     params = net.generate(torch.from_numpy(table.context), torch.from_numpy(table.limb_mask),
@@ -116,6 +118,9 @@ class SpecialistModule(nn.Module):
         # first layer as one (n*S, H1) matrix; empty state slots get zero weight
         w = (self.in_weight * self.state_mask[:, None, :]).permute(0, 2, 1).reshape(n * S, -1)
         self.register_buffer("in_flat", w.contiguous())
+        slot_mask = torch.zeros(n * self.out_bias.shape[1])
+        slot_mask[torch.as_tensor(np.asarray(arrays["action_slot"], np.int64))] = 1.0
+        self.register_buffer("slot_mask", slot_mask.view(n, -1))  # 0 on slots without actuator
 
     def forward(self, state: torch.Tensor, heightmap: torch.Tensor | None = None) -> torch.Tensor:
         x = torch.clamp((state.reshape(-1, self.n * self.S) - self.obs_mean.reshape(-1)) / self.obs_std.reshape(-1),
@@ -128,7 +133,7 @@ class SpecialistModule(nn.Module):
                     g = torch.relu(g @ getattr(self, f"hm{i}_weight").T + getattr(self, f"hm{i}_bias"))
                 h = torch.cat([h, g], dim=-1)
             h = torch.relu(h @ getattr(self, f"h{k}_weight").T + getattr(self, f"h{k}_bias"))
-        return torch.einsum("bh,ljh->blj", h, self.out_weight) + self.out_bias
+        return (torch.einsum("bh,ljh->blj", h, self.out_weight) + self.out_bias) * self.slot_mask
 
 
 def write_specialist(arrays: dict[str, np.ndarray], meta: dict, out: str | Path, fmt: str) -> Path:

@@ -25,7 +25,7 @@ from torch import nn
 
 from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK
 from hyperpolicy.morphology.features import ContextBounds, check_padding, limb_context, masks
-from hyperpolicy.morphology.tree import Morphology
+from hyperpolicy.morphology.tree import Morphology, MorphologyError
 from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.policies.base import Batch, LimbNetwork, PolicyConfig
 
@@ -109,8 +109,8 @@ def robot_table(morphs: list[Morphology], bounds: ContextBounds, max_limbs: int,
     for r, m in enumerate(morphs):
         try:
             check_padding(m, max_limbs, max_joints)
-        except ValueError as e:
-            raise type(e)(f"{sources[r] if sources else m.name}: {e}") from e
+        except MorphologyError as e:
+            raise MorphologyError(str(sources[r]) if sources else e.source, e.reason, e.body) from e
         mk = masks(m, max_limbs, max_joints)
         raw = limb_context(m, max_limbs, max_joints, absolute_pos=True)
         ctx.append(bounds.scale(raw, mk.context).astype(np.float32))
