@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import gym_asset
 
+from conftest import gym_asset
 from hyperpolicy.cli import main
 from hyperpolicy.distill.config import DistillConfig
 from hyperpolicy.distill.dataset import DistillDataError, load_dataset, read_manifest
