@@ -371,3 +371,12 @@ def test_cli_pd_collect_distill_export(teacher_dir, robots, tmp_path, capsys):
                  "--out", str(tmp_path / "h.npz")]) == 2
     assert "humanoid" in capsys.readouterr().err
     assert main(["distill", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r2")]) == 2
+
+
+def test_example_drives_mujoco_without_torch(student, robots, tmp_path):
+    path, _ = export(student, robots[3], tmp_path / "s.npz", "npz")
+    example = Path(__file__).resolve().parents[2] / "examples" / "run_specialist.py"
+    proc = subprocess.run([sys.executable, str(example), str(path), robots[3], "--seconds", "1"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "torch imported: False" in proc.stdout and "control steps" in proc.stdout

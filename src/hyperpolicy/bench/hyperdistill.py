@@ -261,6 +261,9 @@ def run(args) -> int:
         obs = robot_obs(cost_robot, "flat", teacher.config.task_overrides, teacher.bounds)
         thesis = build_policy("modumorph", make_policy_config("modumorph", "thesis"))
         thesis.eval()
+        from hyperpolicy.distill.cost import transformer_analytic_flops
+
+        thesis_no_cache = transformer_analytic_flops(thesis.config, fa=False)  # attention recomputed per step
         cost = {"teacher_thesis": teacher_row("ModuMorph teacher, thesis size (untrained)", thesis, obs),
                 "teacher": teacher_row("MetaMorph* teacher (cpu preset)", teacher.policy, obs, teacher.normalize)}
         from hyperpolicy.distill.train import load_student
@@ -304,7 +307,8 @@ def run(args) -> int:
                      "batch_size": args.batch_size, "seeds": args.seeds, "hnrl_steps": args.hnrl_steps,
                      "cost_robot": Path(cost_robot).stem, "cost_robot_limbs": load_robot(cost_robot).num_limbs},
         "teacher": results["teacher"], "summary": summary, "results": results, "ablations": ablations,
-        "cost": cost, "targets": targets, "timings_s": timings,
+        "cost": cost, "thesis_teacher_flops_attention_per_step": thesis_no_cache, "targets": targets,
+        "timings_s": timings,
         "total_minutes": (time.perf_counter() - t_start) / 60,
     }
     atomic_write_json(args.json, payload)
@@ -412,7 +416,11 @@ def _markdown(p: dict, students: list[str]) -> str:
                      f"{onnx} | {gen} |")
     if hd:
         lines += ["", "HyperDistill 'params per step' is the generated base MLP of this robot; 'params total' is the "
-                  "hypernetwork. ModuMorph 'params per step' counts the generated per-limb layers instead of the HN.",
+                  "hypernetwork. ModuMorph 'params per step' counts the generated per-limb layers instead of the HN. "
+                  "ModuMorph's fixed attention depends on morphology only, so its q/k projections and attention "
+                  "scores are counted as generation; recomputed every step (the thesis' count) the thesis-size "
+                  f"teacher costs {p['thesis_teacher_flops_attention_per_step'] / 1e6:.2f}M FLOPs "
+                  "(thesis Table 7.1: 39.86M).",
                   "", "## Targets", "",
                   "| target | measured | met |", "| --- | ---: | :---: |",
                   f"| FLOPs thesis-size teacher / specialist >= 60x | {t['flops_ratio_thesis_teacher']:.0f}x "

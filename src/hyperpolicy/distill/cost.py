@@ -48,8 +48,10 @@ def transformer_analytic_flops(cfg, fa: bool = False) -> int:
     in_dim = cfg.state_dim + cfg.context_dim
     f = transformer_flops(cfg.max_limbs, cfg.d_model, cfg.d_ff, cfg.n_layers, in_dim, cfg.max_joints,
                           qk_dim=getattr(cfg, "fa_hidden", None) if fa else None)
-    if fa:  # fixed attention: q/k come from the precomputed context embedding -> part of generation
-        f -= cfg.n_layers * 2 * getattr(cfg, "fa_hidden", cfg.d_model) * cfg.d_model * 2 * cfg.max_limbs
+    if fa:  # fixed attention: q/k projections and the attention scores depend on morphology only and are
+        # computed once per robot (generation); per step only softmax(...) @ V remains
+        L, d = cfg.max_limbs, cfg.d_model
+        f -= cfg.n_layers * (2 * getattr(cfg, "fa_hidden", d) * d * 2 * L + 2 * L * L * d)
     return f
 
 

@@ -91,7 +91,11 @@ def generate_specialist(run: StudentRun, robot: str | Path) -> tuple[dict[str, n
     arrays.update({"joint_slot": ex.slot.astype(np.int64), "joint_qscale": ex.qscale, "joint_qoffset": ex.qoffset,
                    "action_slot": ex.action_slot.astype(np.int64),
                    "ctrl_mid": (cr[:, 0] + cr[:, 1]) / 2, "ctrl_half": (cr[:, 1] - cr[:, 0]) / 2})
+    from hyperpolicy.envs.locomotion.tasks import make_config
+
+    task_cfg = make_config(run.task, run.task_overrides)
     meta = {"format": FORMAT, "robot": morph.name, "source": str(robot), "task": run.task,
+            "control": {"timestep": task_cfg.timestep, "frame_skip": task_cfg.frame_skip},
             "num_limbs": n, "state_dim": S, "max_joints": J, "hidden": list(cfg.base_hidden),
             "heightmap_dim": cfg.heightmap_dim, "heightmap_layers": hm_layers,
             "obs_clip": float(clip), "ctrl_clip": not bool(model.actuator_ctrllimited[ex.actuator_ids].all()),

@@ -77,10 +77,17 @@ def grouped_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, in
     U = weight.shape[0]
     if x.shape[0] <= 2 * U:  # nearly one robot per sample: a single batched einsum is cheapest
         return torch.einsum("bli,bloi->blo", x, weight[inverse]) + bias[inverse]
-    out = x.new_empty(*x.shape[:2], weight.shape[2])
-    for u in range(U):
-        sel = inverse == u
-        out[sel] = torch.einsum("nli,loi->nlo", x[sel], weight[u]) + bias[u]
+    # group the samples of each robot into a padded (U, C, L, i) block: one batched einsum for all robots
+    B = x.shape[0]
+    counts = torch.bincount(inverse, minlength=U)  # (U,)
+    order = torch.argsort(inverse, stable=True)
+    rob = inverse[order]
+    rank = torch.arange(B) - (torch.cumsum(counts, 0) - counts)[rob]  # position inside the robot's group
+    x_pad = x.new_zeros(U, int(counts.max()), *x.shape[1:])
+    x_pad[rob, rank] = x[order]
+    y = torch.einsum("ucli,uloi->uclo", x_pad, weight) + bias[:, None]  # (U, C, L, o)
+    out = x.new_empty(B, x.shape[1], weight.shape[2])
+    out[order] = y[rob, rank]
     return out
 
 

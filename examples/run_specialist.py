@@ -1,0 +1,64 @@
+"""Drive a robot in plain MuJoCo with an exported HyperDistill specialist -- no torch anywhere.
+
+    hyperpolicy export --run RUN --robot ROBOT.xml --format npz --out specialist.npz   # once, with torch
+    python examples/run_specialist.py specialist.npz ROBOT.xml --seconds 20            # numpy + mujoco only
+
+The robot may be one the hypernetwork never saw (``hyperpolicy quickstart`` exports specialists for
+held-out robots into ``quickstart_out/specialists``). This script adds a floor to the robot's MJCF,
+places the robot on it, and applies the specialist's controls every control step (the specialist's
+``control`` metadata gives the timestep and frame skip it was trained with).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import mujoco
+import numpy as np
+
+from hyperpolicy.runtime import Specialist  # numpy only
+
+
+def build(robot_xml: str, timestep: float) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    spec = mujoco.MjSpec.from_file(robot_xml)
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.1], condim=3)
+    model = spec.compile()
+    model.opt.timestep = timestep
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    robot_geoms = np.flatnonzero(model.geom_bodyid > 0)
+    lowest = np.min(data.geom_xpos[robot_geoms, 2] - model.geom_rbound[robot_geoms])
+    if model.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE:  # lift the torso 2 cm above the floor
+        model.qpos0[2] += 0.02 - lowest
+    mujoco.mj_resetData(model, data)
+    mujoco.mj_forward(model, data)
+    return model, data
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("specialist", help=".npz written by `hyperpolicy export --format npz`")
+    p.add_argument("robot", help="the robot's MJCF file")
+    p.add_argument("--seconds", type=float, default=10.0)
+    args = p.parse_args(argv)
+
+    policy = Specialist.load(args.specialist)
+    control = policy.meta.get("control", {"timestep": 0.005, "frame_skip": 4})
+    model, data = build(args.robot, control["timestep"])
+    policy.bind(model)
+    torso = policy.body_ids[0]
+    start = data.xpos[torso].copy()
+    steps = int(args.seconds / (control["timestep"] * control["frame_skip"]))
+    for _ in range(steps):
+        data.ctrl[policy.actuator_ids] = policy.act(data)  # raw MuJoCo state -> controls
+        mujoco.mj_step(model, data, nstep=control["frame_skip"])
+    moved = data.xpos[torso] - start
+    print(f"{policy.meta['robot']}: {steps} control steps ({args.seconds:.0f} s), torso moved "
+          f"x {moved[0]:+.2f} m, y {moved[1]:+.2f} m, height now {data.xpos[torso, 2]:.2f} m")
+    print(f"torch imported: {'torch' in sys.modules}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
