@@ -15,36 +15,10 @@ import numpy as np
 import torch
 
 from hyperpolicy.distill.students import robot_table
-from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
 from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.policies.hyperdistill import OBS_PARENT, HyperDistillNet
-from hyperpolicy.utils.io import torch_threads
-
-
-def run_episodes(act, robots: list, task: str, task_overrides: dict, episodes: int = 1, seed: int = 12345,
-                 num_workers: int | None = None, context_bounds=None) -> dict[str, Any]:
-    """Run ``episodes`` episodes of every robot with ``act(obs, assign) -> actions (N, A)``."""
-    assign = np.array([r for r in range(len(robots)) for _ in range(episodes)])
-    env = BatchedLocomotionEnv(robots, num_envs=len(assign), task=task, config=task_overrides,
-                               num_workers=num_workers, fixed_robots=list(assign), context_bounds=context_bounds)
-    try:
-        names = env.robot_names
-        obs, _ = env.reset(seed=seed)
-        returns = np.full(len(assign), np.nan)
-        lengths = np.zeros(len(assign), np.int64)
-        with torch_threads(1):  # leave the cores to the env workers
-            while np.isnan(returns).any():
-                obs, _, _, _, info = env.step(act(obs, assign))
-                first = info["done"] & np.isnan(returns)
-                returns[first] = info["episode_return"][first]
-                lengths[first] = info["episode_length"][first]
-    finally:
-        env.close()
-    per_robot = {name: {"return": float(returns[assign == r].mean()), "length": float(lengths[assign == r].mean())}
-                 for r, name in enumerate(names)}
-    return {"per_robot": per_robot, "mean_return": float(np.mean([v["return"] for v in per_robot.values()])),
-            "mean_length": float(np.mean([v["length"] for v in per_robot.values()])), "episodes_per_robot": episodes}
+from hyperpolicy.rl.evaluate import run_episodes
 
 
 @torch.no_grad()

@@ -69,27 +69,25 @@ def load_run(run: str | Path, checkpoint: str | None = None) -> LoadedRun:
     return LoadedRun(cfg, policy, norm, bounds, run, int(ckpt["state"]["iteration"]))
 
 
-@torch.no_grad()
-def evaluate_policy(run: LoadedRun, robots: list, episodes: int = 1, deterministic: bool = True,
-                    task: str | None = None, task_overrides: dict | None = None, seed: int = 12345,
-                    names: list[str] | None = None) -> dict[str, Any]:
-    """Returns {"per_robot": {name: {"return", "return_std", "length"}}, "mean_return", "mean_length"}."""
-    cfg = run.config
-    assign = [r for r in range(len(robots)) for _ in range(episodes)]
-    env = BatchedLocomotionEnv(robots, num_envs=len(assign), task=task or cfg.task,
-                               config={**cfg.task_overrides, **(task_overrides or {})},
-                               num_workers=cfg.ppo.num_workers, fixed_robots=assign, context_bounds=run.bounds)
+def run_episodes(act, robots: list, task: str, task_overrides: dict, episodes: int = 1, seed: int = 12345,
+                 num_workers: int | None = None, context_bounds: ContextBounds | None = None,
+                 names: list[str] | None = None) -> dict[str, Any]:
+    """Run ``episodes`` episodes of every robot at once (env slot -> fixed robot) with
+    ``act(obs, assign) -> actions (N, A)``; ``assign[k]`` is the robot index of env slot k.
+
+    Returns {"per_robot": {name: {"return", "return_std", "length"}}, "mean_return", "mean_length",
+    "episodes_per_robot"}; the first episode of every slot counts."""
+    assign = np.array([r for r in range(len(robots)) for _ in range(episodes)])
+    env = BatchedLocomotionEnv(robots, num_envs=len(assign), task=task, config=task_overrides,
+                               num_workers=num_workers, fixed_robots=list(assign), context_bounds=context_bounds)
     try:
         names = names or env.robot_names
         obs, _ = env.reset(seed=seed)
         returns = np.full(len(assign), np.nan)
         lengths = np.zeros(len(assign), np.int64)
-        gen = torch.Generator().manual_seed(seed)
         with torch_threads(1):  # leave the cores to the env workers
             while np.isnan(returns).any():
-                o = {k: torch.from_numpy(v) for k, v in run.normalize(obs).items()}
-                actions, _, _ = run.policy.act(o, deterministic=deterministic, generator=gen)
-                obs, _, _, _, info = env.step(actions.numpy())
+                obs, _, _, _, info = env.step(act(obs, assign))
                 first = info["done"] & np.isnan(returns)
                 returns[first] = info["episode_return"][first]
                 lengths[first] = info["episode_length"][first]
@@ -97,12 +95,28 @@ def evaluate_policy(run: LoadedRun, robots: list, episodes: int = 1, determinist
         env.close()
     per_robot = {}
     for r, name in enumerate(names):
-        sel = np.array(assign) == r
+        sel = assign == r
         per_robot[name] = {"return": float(returns[sel].mean()), "return_std": float(returns[sel].std()),
                            "length": float(lengths[sel].mean())}
     return {"per_robot": per_robot, "mean_return": float(np.mean([v["return"] for v in per_robot.values()])),
-            "mean_length": float(np.mean([v["length"] for v in per_robot.values()])),
-            "episodes_per_robot": episodes, "deterministic": deterministic, "iteration": run.iteration}
+            "mean_length": float(np.mean([v["length"] for v in per_robot.values()])), "episodes_per_robot": episodes}
+
+
+@torch.no_grad()
+def evaluate_policy(run: LoadedRun, robots: list, episodes: int = 1, deterministic: bool = True,
+                    task: str | None = None, task_overrides: dict | None = None, seed: int = 12345,
+                    names: list[str] | None = None) -> dict[str, Any]:
+    """Returns {"per_robot": {name: {"return", "return_std", "length"}}, "mean_return", "mean_length"}."""
+    cfg = run.config
+    gen = torch.Generator().manual_seed(seed)
+
+    def act(obs, assign):
+        o = {k: torch.from_numpy(v) for k, v in run.normalize(obs).items()}
+        return run.policy.act(o, deterministic=deterministic, generator=gen)[0].numpy()
+
+    res = run_episodes(act, robots, task or cfg.task, {**cfg.task_overrides, **(task_overrides or {})}, episodes,
+                       seed, cfg.ppo.num_workers, run.bounds, names)
+    return {**res, "deterministic": deterministic, "iteration": run.iteration}
 
 
 def pack_run(run: str | Path, out: str | Path, command: str | None = None) -> Path:
