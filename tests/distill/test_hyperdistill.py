@@ -322,7 +322,7 @@ def test_onnx_and_safetensors_exports_equal_torch(student, robots, tmp_path):
 
 def test_export_fails_clearly_for_a_robot_too_large_and_writes_nothing(student, tmp_path):
     out = tmp_path / "h.npz"
-    with pytest.raises(MorphologyError, match="humanoid"):
+    with pytest.raises(MorphologyError, match="humanoid.*too many limbs: 13"):
         export(student, gym_asset("humanoid"), out, "npz")
     assert not out.exists() and not list(tmp_path.iterdir())
 
@@ -380,3 +380,48 @@ def test_example_drives_mujoco_without_torch(student, robots, tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "torch imported: False" in proc.stdout and "control steps" in proc.stdout
+
+
+def test_height_map_task_end_to_end(robots, tmp_path):
+    """variable_terrain: the height map is stored, encoded by the shared encoder and exported."""
+    from hyperpolicy.distill.collect import collect
+    from hyperpolicy.envs.locomotion.keys import OBS_HEIGHTMAP
+    from hyperpolicy.rl.config import PPOConfig, TrainConfig
+    from hyperpolicy.rl.evaluate import load_run
+    from hyperpolicy.rl.ppo import train
+
+    from .conftest import TINY_TF
+
+    cfg = TrainConfig(policy="metamorph_star", task="variable_terrain", robots=tuple(robots[:2]), seed=0,
+                      policy_overrides=dict(TINY_TF), task_overrides={"episode_length": 20},
+                      ppo=PPOConfig(total_steps=32, num_envs=2, rollout_steps=16, epochs=1, minibatch_size=16,
+                                    checkpoint_every=1, warmup_iters=1, num_workers=0))
+    teacher = load_run(train(cfg, tmp_path / "t", log=lambda s: None))
+    data = collect(teacher, robots[:2], 16, tmp_path / "d", envs_per_robot=2, progress=False, log=lambda s: None)
+    d = load_dataset(data)
+    assert d.heightmap is not None and d.heightmap.shape == (32, 1410)
+    run = distill(DistillConfig(data=str(data), epochs=1, batch_size=16, student_overrides=dict(TINY_HD)),
+                  tmp_path / "s", log=lambda s: None)
+    student = load_student(run)
+    assert student.student.actor.heightmap is not None
+    arrays, meta = generate_specialist(student, robots[3])
+    sp = Specialist(arrays, meta)
+    env = LocomotionEnv(robots[3], "variable_terrain", {"episode_length": 20})
+    obs, _ = env.reset(seed=0)
+    env.close()
+    table = robot_table([load_robot(robots[3])], student.bounds, L, J, [robots[3]])
+    o = {k: torch.from_numpy(v[None]) for k, v in obs.items()}
+    o[OBS_PROPRIO] = torch.from_numpy(student.norm.normalize(obs[OBS_PROPRIO], obs["state_mask"])[None])
+    o[OBS_CONTEXT] = torch.from_numpy(table.context)
+    with torch.no_grad():
+        ref = student.student.action_mean(o)[0].numpy().reshape(L, J)[: sp.n]
+    got = sp.forward(obs[OBS_PROPRIO][: sp.n], obs[OBS_HEIGHTMAP])
+    assert np.abs(got - ref).max() <= 1e-5
+    with pytest.raises(SpecialistError, match="height map"):
+        sp.forward(obs[OBS_PROPRIO][: sp.n])
+    import onnxruntime as ort
+
+    export(student, robots[3], tmp_path / "hm.onnx", "onnx")
+    sess = ort.InferenceSession(str(tmp_path / "hm.onnx"), providers=["CPUExecutionProvider"])
+    feed = {"state": obs[OBS_PROPRIO][None, : sp.n], "heightmap": obs[OBS_HEIGHTMAP][None]}
+    assert np.abs(sess.run(None, feed)[0][0] - ref).max() <= 1e-5
