@@ -40,6 +40,7 @@ def register(sub) -> None:
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--students", default=",".join(MAIN_STUDENTS))
     p.add_argument("--hnrl-steps", type=int, default=147_456, help="PPO env steps of HN-RL (the teacher's budget)")
+    p.add_argument("--eval-episodes", type=int, default=3, help="deterministic episodes per robot (reset noise)")
     p.add_argument("--no-ablations", action="store_true")
     p.add_argument("--no-hnrl", action="store_true")
     p.set_defaults(func=run)
@@ -117,12 +118,12 @@ def _distill(data: Path, student: str, seed: int, samples: int, batch: int, out:
     return out
 
 
-def _eval_student(run_dir: Path, sets: dict, which=("train", "test")) -> dict:
+def _eval_student(run_dir: Path, sets: dict, episodes: int, which=("train", "test")) -> dict:
     from hyperpolicy.distill.evaluate import evaluate_student
     from hyperpolicy.distill.train import load_student
 
     run = load_student(run_dir)
-    return {k: evaluate_student(run, sets[k]) for k in which}
+    return {k: evaluate_student(run, sets[k], episodes=episodes) for k in which}
 
 
 def _ms(values) -> list[float]:
@@ -161,7 +162,8 @@ def run(args) -> int:
 
     # ---- teacher returns ----------------------------------------------------------------------
     t0 = time.perf_counter()
-    teacher_ret = {k: evaluate_policy(teacher, sets[k], episodes=1, deterministic=True) for k in ("train", "test")}
+    teacher_ret = {k: evaluate_policy(teacher, sets[k], episodes=args.eval_episodes, deterministic=True)
+                   for k in ("train", "test")}
     lap("teacher_eval", t0)
 
     # ---- PD robots and data (equal total transitions) ----------------------------------------
@@ -183,7 +185,7 @@ def run(args) -> int:
                           work / "runs" / f"{student}_s{seed}")
             lap(f"distill_{student}_s{seed}", t0)
             t0 = time.perf_counter()
-            ev = _eval_student(rd, sets)
+            ev = _eval_student(rd, sets, args.eval_episodes)
             lap(f"eval_{student}_s{seed}", t0)
             results["students"][student][seed] = {k: v["mean_return"] for k, v in ev.items()}
             print(f"[bench] {student} s{seed}: train {ev['train']['mean_return']:.1f} "
@@ -209,8 +211,9 @@ def run(args) -> int:
                 train(cfg, out, resume=(out / "config.json").exists())
             lap(f"hn_rl_s{seed}", t0)
             r = load_run(out)
-            results["students"]["hn_rl"][seed] = {k: evaluate_policy(r, sets[k], episodes=1, deterministic=True)[
-                "mean_return"] for k in ("train", "test")}
+            results["students"]["hn_rl"][seed] = {
+                k: evaluate_policy(r, sets[k], episodes=args.eval_episodes, deterministic=True)["mean_return"]
+                for k in ("train", "test")}
             print(f"[bench] hn_rl s{seed}: {results['students']['hn_rl'][seed]}")
 
     # ---- ablations (HyperDistill, seed 0, smaller budget) ----------------------------------------
@@ -223,7 +226,7 @@ def run(args) -> int:
             t0 = time.perf_counter()
             rd = _distill(d, "hyperdistill", 0, args.ablation_samples, args.batch_size,
                           work / "runs" / f"abl_{name}", ov)
-            ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sets).items()}
+            ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sets, args.eval_episodes).items()}
             lap(f"ablation_{name}", t0)
             print(f"[bench] ablation {name}: {ablations[name]}")
         # teacher choice: single-robot MLP teachers vs the universal teacher, on the same robots
@@ -241,11 +244,11 @@ def run(args) -> int:
         for name, d in (("teacher_sr_mlps", merged), ("teacher_universal", universal)):
             rd = _distill(d, "hyperdistill", 0, args.ablation_samples // 2, args.batch_size,
                           work / "runs" / f"abl_{name}")
-            ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sub).items()}
+            ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sub, args.eval_episodes).items()}
             print(f"[bench] ablation {name}: {ablations[name]}")
-        sr_ret = [evaluate_policy(load_run(run), [robot], episodes=1, deterministic=True)["mean_return"]
-                  for robot, run in sr]
-        uni = evaluate_policy(teacher, sr_robots, episodes=1, deterministic=True)["mean_return"]
+        sr_ret = [evaluate_policy(load_run(run), [robot], episodes=args.eval_episodes,
+                                  deterministic=True)["mean_return"] for robot, run in sr]
+        uni = evaluate_policy(teacher, sr_robots, episodes=args.eval_episodes, deterministic=True)["mean_return"]
         ablations["teacher_returns_on_sr_robots"] = {"sr_mlps": float(np.mean(sr_ret)), "universal": uni}
         ablations["sr_robots"] = [Path(r).stem for r in sr_robots]
         lap("ablation_teachers", t0)
@@ -305,7 +308,8 @@ def run(args) -> int:
                      "pd_robots": {f"{m}x": len(r) for m, r in pd.items()}, "transitions": args.transitions,
                      "samples": args.samples, "ablation_samples": args.ablation_samples,
                      "batch_size": args.batch_size, "seeds": args.seeds, "hnrl_steps": args.hnrl_steps,
-                     "cost_robot": Path(cost_robot).stem, "cost_robot_limbs": load_robot(cost_robot).num_limbs},
+                     "eval_episodes": args.eval_episodes, "cost_robot": Path(cost_robot).stem,
+                     "cost_robot_limbs": load_robot(cost_robot).num_limbs},
         "teacher": results["teacher"], "summary": summary, "results": results, "ablations": ablations,
         "cost": cost, "thesis_teacher_flops_attention_per_step": thesis_no_cache, "targets": targets,
         "timings_s": timings,
@@ -344,7 +348,7 @@ def _plots(p: dict, work: Path, docs: Path, students: list[str]) -> None:
     ax.set_xticks(x, ["teacher" if n == "teacher" else _label(n) for n in names], rotation=20, ha="right")
     ax.set_ylabel("episode return (flat)")
     ax.legend()
-    ax.set_title("Returns: mean ± std over seeds, one deterministic episode per robot")
+    ax.set_title("Returns: mean ± std over seeds (deterministic episodes)")
     with atomic_path(docs / "hyperdistill_returns.png") as tmp:
         fig.savefig(tmp, format="png", dpi=110)
     # cost
@@ -437,7 +441,8 @@ def _markdown(p: dict, students: list[str]) -> str:
                 v = t[f"return_ratio_{k}"]
                 lines.append(f"| specialist return >= 90% of the teacher's, {lab} robots | {100 * v:.0f}% | "
                              f"{'yes' if v >= 0.9 else 'no'} |")
-    lines += ["", "## Returns", "", "One deterministic episode per robot (1000 steps), mean over robots; students "
+    lines += ["", "## Returns", "", f"{s.get('eval_episodes', 1)} deterministic episodes per robot (1000 steps, "
+              "different reset noise), mean over robots; students "
               "mean ± std over seeds. HyperDistill is evaluated as deployed: the HN is called once per robot and the "
               "generated base MLP runs in the numpy runtime.", "",
               "| method | training robots | held-out robots (zero-shot) |", "| --- | ---: | ---: |",
