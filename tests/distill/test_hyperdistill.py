@@ -425,3 +425,20 @@ def test_height_map_task_end_to_end(robots, tmp_path):
     sess = ort.InferenceSession(str(tmp_path / "hm.onnx"), providers=["CPUExecutionProvider"])
     feed = {"state": obs[OBS_PROPRIO][None, : sp.n], "heightmap": obs[OBS_HEIGHTMAP][None]}
     assert np.abs(sess.run(None, feed)[0][0] - ref).max() <= 1e-5
+
+
+def test_imitation_kl_per_robot_equals_the_training_loss(student, data_dir):
+    from hyperpolicy.distill.evaluate import imitation_kl
+    from hyperpolicy.distill.train import batch_obs
+
+    res = imitation_kl(student, data_dir)
+    d = load_dataset(data_dir)
+    table = robot_table([load_robot(f) for f in d.robot_files], student.bounds, L, J, d.robot_files)
+    norm_state = student.norm.normalize(d.state, d.state_mask[d.robot_id]).astype(np.float32)
+    for r, name in enumerate(d.robot_names):
+        idx = np.flatnonzero(d.robot_id == r)
+        obs = batch_obs(d, table, norm_state, idx)
+        with torch.no_grad():
+            kl = gaussian_kl(torch.from_numpy(d.action_mean[idx]), torch.from_numpy(d.action_std[idx]).clamp_min(1e-8),
+                             student.student(obs), student.student.log_std.exp(), obs[OBS_ACTION_MASK])
+        assert np.isclose(res["per_robot"][name], kl.item(), rtol=1e-5)

@@ -8,7 +8,7 @@ import pytest
 from hyperpolicy.cli.quickstart import TEACHER
 from hyperpolicy.distill.collect import collect
 from hyperpolicy.distill.config import DistillConfig
-from hyperpolicy.distill.evaluate import evaluate_student
+from hyperpolicy.distill.evaluate import evaluate_student, imitation_kl
 from hyperpolicy.distill.train import distill, load_student
 from hyperpolicy.morphology.design import generate_robots, write_robot_set
 from hyperpolicy.rl.evaluate import evaluate_policy, load_run
@@ -21,12 +21,15 @@ def test_specialists_reach_most_of_the_teacher_return(tmp_path):
     write_robot_set(tmp_path / "r", robots)
     files = sorted(str(f) for f in (tmp_path / "r" / "xml").glob("*.xml"))
     data = collect(teacher, files, 4000, tmp_path / "d", progress=False, log=lambda s: None)
+    fresh = collect(teacher, files, 500, tmp_path / "fresh", seed=7, progress=False, log=lambda s: None)
     run = distill(DistillConfig(data=str(data), epochs=8, batch_size=1024), tmp_path / "s", log=lambda s: None)
-    student = evaluate_student(load_student(run), files)["mean_return"]
+    trained = load_student(run)
+    student = evaluate_student(trained, files)["mean_return"]
     ref = evaluate_policy(teacher, files, episodes=1, deterministic=True)["mean_return"]
-    untrained = load_student(run)
-    for p in untrained.student.parameters():  # a student that learned nothing, for contrast
-        p.data.zero_()
-    zero = evaluate_student(untrained, files)["mean_return"]
-    print(f"teacher {ref:.1f}, specialist {student:.1f}, zero policy {zero:.1f}")
-    assert np.isfinite(student) and student >= 0.7 * ref and student > zero + 0.5 * (ref - zero)
+    # imitation on fresh teacher rollouts, against the same student before training
+    first = DistillConfig(data=str(data), epochs=1, batch_size=10**6)  # one step of a huge batch ~ untrained
+    baseline = load_student(distill(first, tmp_path / "s0", log=lambda s: None))
+    kl, kl0 = imitation_kl(trained, fresh)["mean_kl"], imitation_kl(baseline, fresh)["mean_kl"]
+    print(f"teacher {ref:.1f}, specialist {student:.1f}; imitation KL {kl:.4f} (after one step: {kl0:.4f})")
+    assert np.isfinite(student) and student >= 0.7 * ref
+    assert kl < 0.2 * kl0

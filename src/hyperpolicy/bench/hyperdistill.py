@@ -88,14 +88,14 @@ def _pd_set(work: Path, train_dir: Path, variants: int) -> list[str]:
     return sorted(str(f) for f in (d / "xml").glob("*.xml"))
 
 
-def _collect(teacher, robots: list[str], per_robot: int, out: Path) -> Path:
+def _collect(teacher, robots: list[str], per_robot: int, out: Path, seed: int = 0) -> Path:
     from hyperpolicy.distill.collect import collect
 
     manifest = out / "manifest.json"
     done = manifest.exists() and len(json.loads(manifest.read_text())["chunks"]) == len(robots)
     if not done:
         collect(teacher, robots, per_robot, out, resume=(out / "manifest.json").exists(), progress=False,
-                robots_per_batch=16)
+                robots_per_batch=16, seed=seed)
     return out
 
 
@@ -173,10 +173,19 @@ def run(args) -> int:
     for mult, robots in pd.items():
         per_robot = args.transitions // len(robots)
         data[mult] = _collect(teacher, robots, per_robot, work / "data" / f"pd_{mult}x")
+    # teacher rollouts for measuring imitation: training robots (another seed) and held-out robots
+    imitation_data = {"train": _collect(teacher, sets["train"], 1000, work / "data" / "eval_train", seed=1),
+                      "test": _collect(teacher, sets["test"], 1000, work / "data" / "eval_heldout", seed=1)}
     lap("collect", t0)
+    from hyperpolicy.rl.evaluate import run_episodes
+
+    zero = {k: run_episodes(lambda obs, assign: np.zeros_like(obs["action_mask"], dtype=np.float32), sets[k],
+                            "flat", teacher.config.task_overrides, args.eval_episodes)["mean_return"]
+            for k in ("train", "test")}
 
     # ---- main students --------------------------------------------------------------------------
-    results: dict = {"teacher": {k: v["mean_return"] for k, v in teacher_ret.items()}, "students": {}}
+    results: dict = {"teacher": {k: v["mean_return"] for k, v in teacher_ret.items()}, "students": {},
+                     "zero_action": zero}
     for student in students:
         results["students"][student] = {}
         for seed in range(args.seeds):
@@ -188,6 +197,12 @@ def run(args) -> int:
             ev = _eval_student(rd, sets, args.eval_episodes)
             lap(f"eval_{student}_s{seed}", t0)
             results["students"][student][seed] = {k: v["mean_return"] for k, v in ev.items()}
+            from hyperpolicy.distill.evaluate import imitation_kl
+            from hyperpolicy.distill.train import load_student as _load
+
+            run_s = _load(rd)
+            results.setdefault("imitation_kl", {}).setdefault(student, {})[seed] = {
+                k: imitation_kl(run_s, d)["mean_kl"] for k, d in imitation_data.items()}
             print(f"[bench] {student} s{seed}: train {ev['train']['mean_return']:.1f} "
                   f"held-out {ev['test']['mean_return']:.1f} (teacher {results['teacher']['train']:.1f} / "
                   f"{results['teacher']['test']:.1f})")
@@ -227,6 +242,12 @@ def run(args) -> int:
             rd = _distill(d, "hyperdistill", 0, args.ablation_samples, args.batch_size,
                           work / "runs" / f"abl_{name}", ov)
             ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sets, args.eval_episodes).items()}
+            from hyperpolicy.distill.evaluate import imitation_kl
+            from hyperpolicy.distill.train import load_student as _load
+
+            run_a = _load(rd)
+            ablations[name].update({f"kl_{k}": imitation_kl(run_a, d)["mean_kl"]
+                                    for k, d in imitation_data.items()})
             lap(f"ablation_{name}", t0)
             print(f"[bench] ablation {name}: {ablations[name]}")
         # teacher choice: single-robot MLP teachers vs the universal teacher, on the same robots
@@ -283,6 +304,8 @@ def run(args) -> int:
     summary = {}
     for s, seeds in results["students"].items():
         summary[s] = {k: _ms([seeds[i][k] for i in seeds]) for k in ("train", "test")}
+    imitation = {st: {k: _ms([seeds[i][k] for i in seeds]) for k in ("train", "test")}
+                 for st, seeds in results.get("imitation_kl", {}).items()}
     hd = cost.get("hyperdistill")
     targets = {}
     if hd:
@@ -310,7 +333,8 @@ def run(args) -> int:
                      "batch_size": args.batch_size, "seeds": args.seeds, "hnrl_steps": args.hnrl_steps,
                      "eval_episodes": args.eval_episodes, "cost_robot": Path(cost_robot).stem,
                      "cost_robot_limbs": load_robot(cost_robot).num_limbs},
-        "teacher": results["teacher"], "summary": summary, "results": results, "ablations": ablations,
+        "teacher": results["teacher"], "zero_action": zero, "summary": summary, "imitation": imitation,
+        "results": results, "ablations": ablations,
         "cost": cost, "thesis_teacher_flops_attention_per_step": thesis_no_cache, "targets": targets,
         "timings_s": timings,
         "total_minutes": (time.perf_counter() - t_start) / 60,
@@ -445,25 +469,41 @@ def _markdown(p: dict, students: list[str]) -> str:
               "different reset noise), mean over robots; students "
               "mean ± std over seeds. HyperDistill is evaluated as deployed: the HN is called once per robot and the "
               "generated base MLP runs in the numpy runtime.", "",
-              "| method | training robots | held-out robots (zero-shot) |", "| --- | ---: | ---: |",
-              f"| teacher | {_fmt(p['teacher']['train'])} | {_fmt(p['teacher']['test'])} |"]
+              "| method | return, training robots | return, held-out robots (zero-shot) | imitation KL, training "
+              "robots | imitation KL, held-out robots |", "| --- | ---: | ---: | ---: | ---: |",
+              f"| teacher | {_fmt(p['teacher']['train'])} | {_fmt(p['teacher']['test'])} | 0 | 0 |"]
     for name, r in p["summary"].items():
-        lines.append(f"| {_label(name)} | {_fmt(r['train'])} | {_fmt(r['test'])} |")
+        kl = p.get("imitation", {}).get(name)
+        kls = f"{_fmt(kl['train'], 4)} | {_fmt(kl['test'], 4)}" if kl else "– | –"
+        lines.append(f"| {_label(name)} | {_fmt(r['train'])} | {_fmt(r['test'])} | {kls} |")
+    z = p.get("zero_action")
+    if z:
+        lines.append(f"| zero action (no policy) | {_fmt(z['train'])} | {_fmt(z['test'])} | | |")
+        lines += ["", "**Reading these returns:** the reward is the torso's forward velocity, and a robot that "
+                  "applies no torque at all already collects the 'zero action' return above by slumping from "
+                  "its spawn pose. The teacher (147k PPO steps; the thesis trains 100M) has not learned to walk "
+                  "beyond that, so return ratios against it say little about distillation quality. The direct "
+                  "measure is the imitation KL: KL(teacher || student) over valid actuators on fresh teacher "
+                  "rollouts (1,000 transitions per robot, another seed) of the training robots and of the "
+                  "held-out robots, whose morphologies no student saw."]
     a = p["ablations"]
     if a:
         lines += ["", "## Ablations (HyperDistill, seed 0, "
                   f"{s['ablation_samples']:,} samples; teacher choice {s['ablation_samples'] // 2:,})", "",
-                  "| variant | training robots | held-out robots |", "| --- | ---: | ---: |"]
+                  "| variant | return, training robots | return, held-out robots | imitation KL, training robots "
+                  "| imitation KL, held-out robots |", "| --- | ---: | ---: | ---: | ---: |"]
         for k, v in a.items():
             if isinstance(v, dict) and "train" in v:
-                lines.append(f"| {k} | {_fmt(v['train'])} | {_fmt(v['test'])} |")
+                kls = f"{_fmt(v['kl_train'], 4)} | {_fmt(v['kl_test'], 4)}" if "kl_train" in v else "– | –"
+                lines.append(f"| {k} | {_fmt(v['train'])} | {_fmt(v['test'])} | {kls} |")
         if "teacher_returns_on_sr_robots" in a:
             tr = a["teacher_returns_on_sr_robots"]
             lines += ["", f"Teacher choice uses robots {', '.join(a['sr_robots'])}: their single-robot MLP teachers "
                       f"(SR-fair runs of bench modumorph) return {tr['sr_mlps']:.1f} on average, the universal teacher "
                       f"{tr['universal']:.1f}; 'training robots' are these robots. pd_Nx: N x the training robots at "
                       "equal total transitions; no_dropout: context dropout 0 instead of 0.1; encoder_*: MLP or GNN "
-                      "context encoder instead of the 1-layer Transformer (pd_10x)."]
+                      "context encoder instead of the 1-layer Transformer (pd_10x). The teacher-choice students "
+                      "imitate other teachers, so only their returns are comparable."]
     lines += ["", "![returns](hyperdistill_returns.png)", "", "![cost](hyperdistill_cost.png)", ""]
     if a:
         lines += ["![ablations](hyperdistill_ablations.png)", ""]

@@ -60,3 +60,37 @@ def evaluate_student(run, robots: list[str | Path], episodes: int = 1, seed: int
         return run_episodes(act, [str(r) for r in robots], run.task, run.task_overrides, episodes, seed)
     finally:
         student.train(was_training)
+
+
+@torch.no_grad()
+def imitation_kl(run, data: str | Path, batch_size: int = 4096) -> dict[str, Any]:
+    """How closely a student imitates the teacher on the states of dataset ``data`` (e.g. teacher rollouts
+    on held-out robots): mean KL(teacher || student) over valid actuators, overall and per robot."""
+    from hyperpolicy.distill.dataset import load_dataset
+    from hyperpolicy.distill.train import batch_obs
+
+    d = load_dataset(data)
+    cfg = run.student.config
+    table = robot_table([load_robot(f) for f in d.robot_files], run.bounds, cfg.max_limbs, cfg.max_joints,
+                        d.robot_files)
+    norm_state = (run.norm.normalize(d.state, d.state_mask[d.robot_id]) if run.norm is not None
+                  else d.state).astype(np.float32)
+    was_training = run.student.training
+    run.student.eval()
+    per_sample = np.zeros(len(d))
+    try:
+        for i in range(0, len(d), batch_size):
+            idx = np.arange(i, min(i + batch_size, len(d)))
+            obs = batch_obs(d, table, norm_state, idx)
+            mean = run.student(obs)
+            std_t = torch.from_numpy(np.where(d.action_std[idx] > 0, d.action_std[idx], 1.0))
+            mu_t = torch.from_numpy(d.action_mean[idx])
+            std_s = run.student.log_std.exp()
+            kl = torch.log(std_s / std_t) + (std_t**2 + (mu_t - mean) ** 2) / (2 * std_s**2) - 0.5
+            m = obs["action_mask"].to(kl.dtype)
+            per_sample[idx] = ((kl * m).sum(1) / m.sum(1).clamp_min(1.0)).numpy()  # per-sample gaussian_kl
+    finally:
+        run.student.train(was_training)
+    names = d.robot_names
+    per_robot = {names[r]: float(per_sample[d.robot_id == r].mean()) for r in np.unique(d.robot_id)}
+    return {"mean_kl": float(per_sample.mean()), "per_robot": per_robot}
