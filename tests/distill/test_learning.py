@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from hyperpolicy.cli.quickstart import TEACHER
 from hyperpolicy.distill.collect import collect
 from hyperpolicy.distill.config import DistillConfig
 from hyperpolicy.distill.evaluate import evaluate_student, imitation_kl
-from hyperpolicy.distill.train import distill, load_student
+from hyperpolicy.distill.students import StudentPolicy
+from hyperpolicy.distill.train import StudentRun, distill, load_student
 from hyperpolicy.morphology.design import generate_robots, write_robot_set
 from hyperpolicy.rl.evaluate import evaluate_policy, load_run
 
@@ -27,9 +29,10 @@ def test_specialists_reach_most_of_the_teacher_return(tmp_path):
     student = evaluate_student(trained, files)["mean_return"]
     ref = evaluate_policy(teacher, files, episodes=1, deterministic=True)["mean_return"]
     # imitation on fresh teacher rollouts, against the same student before training
-    first = DistillConfig(data=str(data), epochs=1, batch_size=10**6)  # one step of a huge batch ~ untrained
-    baseline = load_student(distill(first, tmp_path / "s0", log=lambda s: None))
+    torch.manual_seed(0)
+    init = StudentPolicy(trained.student.policy_name, trained.student.config, trained.student.log_std)
+    baseline = StudentRun(trained.config, init, trained.norm, trained.bounds, trained.path, 0, trained.manifest)
     kl, kl0 = imitation_kl(trained, fresh)["mean_kl"], imitation_kl(baseline, fresh)["mean_kl"]
-    print(f"teacher {ref:.1f}, specialist {student:.1f}; imitation KL {kl:.4f} (after one step: {kl0:.4f})")
+    print(f"teacher {ref:.1f}, specialist {student:.1f}; imitation KL {kl:.4f} (untrained student: {kl0:.4f})")
     assert np.isfinite(student) and student >= 0.7 * ref
     assert kl < 0.2 * kl0
