@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 DEFAULTS = {"test_robots": 6, "variants_per_robot": 4, "transitions_per_robot": 1000, "epochs": 10,
-            "batch_size": 2048, "seed": 0}
+            "batch_size": 2048, "seed": 0, "eval_episodes": 3}
 TEACHER = Path(__file__).resolve().parent.parent / "assets" / "teacher_flat_metamorph_star"
 
 
@@ -55,7 +55,7 @@ def run(args) -> int:
     from hyperpolicy.distill.pd import PDConfig, make_pd_robots
     from hyperpolicy.distill.train import distill, load_student
     from hyperpolicy.morphology.design import check_disjoint, generate_robots, morphology_hash, write_robot_set
-    from hyperpolicy.rl.evaluate import evaluate_policy, load_run
+    from hyperpolicy.rl.evaluate import evaluate_policy, load_run, run_episodes
     from hyperpolicy.runtime import Specialist
     from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
 
@@ -115,11 +115,14 @@ def run(args) -> int:
               f"generated in {meta['generation_seconds'] * 1e3:.1f} ms)")
     times["export"] = time.perf_counter() - t0
 
-    t0 = _stage(6, "evaluate in simulation: teacher (torch) vs specialists (numpy runtime), one episode per robot")
-    res = {"teacher": {k: evaluate_policy(teacher, files, episodes=1, deterministic=True)["mean_return"]
-                       for k, files in (("train", train_files), ("test", test_files))},
-           "specialist": {k: evaluate_student(student, files)["mean_return"]
-                          for k, files in (("train", train_files), ("test", test_files))}}
+    E = DEFAULTS["eval_episodes"]
+    t0 = _stage(6, f"evaluate in simulation: teacher (torch) vs specialists (numpy runtime), {E} episodes per robot")
+    sets = (("train", train_files), ("test", test_files))
+    zero_act = lambda obs, assign: np.zeros_like(obs["action_mask"], dtype=np.float32)  # noqa: E731
+    res = {"teacher": {k: evaluate_policy(teacher, f, episodes=E, deterministic=True)["mean_return"] for k, f in sets},
+           "specialist": {k: evaluate_student(student, f, episodes=E)["mean_return"] for k, f in sets},
+           "zero_action": {k: run_episodes(zero_act, f, "flat", teacher.config.task_overrides, E)["mean_return"]
+                           for k, f in sets}}
     times["evaluate"] = time.perf_counter() - t0
 
     t0 = _stage(7, "cost per control step at batch 1 (one thread)")
@@ -144,7 +147,12 @@ def run(args) -> int:
         lines.append(f"{name:<36}{r['train']:>14.1f}{r['test']:>17.1f}{params:>10,}{flops:>12,}{us:>10.0f}us")
     ratio = f"teacher / specialist: {trow['flops_counter'] / srow['flops']:.1f}x FLOPs, " \
             f"{trow['eager_us'] / srow['numpy_us']:.1f}x latency on `{Path(robot).stem}` ({sp.n} limbs)"
-    print("\n" + "\n".join(lines) + "\n" + ratio)
+    z = res["zero_action"]
+    lines.append(f"{'zero action (no torque, reference)':<36}{z['train']:>14.1f}{z['test']:>17.1f}")
+    note = ("The reward is forward velocity; a robot applying no torque already collects the 'zero action' return by "
+            "slumping from its spawn pose, and this small teacher (147k PPO steps) barely walks beyond it. "
+            "docs/results/hyperdistill.md measures imitation (KL to the teacher) as well.")
+    print("\n" + "\n".join(lines) + "\n" + ratio + "\n" + note)
     total = time.perf_counter() - t_all
     payload = {"returns": res, "teacher_cost": trow, "specialist_cost": srow, "cost_robot": Path(robot).stem,
                "times_s": times, "total_s": total}
@@ -155,9 +163,9 @@ def run(args) -> int:
         f"Produced by `hyperpolicy quickstart --out {out}` in {total / 60:.1f} min.", "",
         f"Teacher `{teacher_dir.name}`: {summary.get('policy', teacher.config.policy)}, "
         f"{summary.get('global_steps', 0):,} PPO steps on the 12 training robots. Student: HyperDistill, "
-        f"{len(pd)} PD robots x {args.transitions_per_robot} transitions, {args.epochs} epochs. Returns: one "
-        "deterministic 1000-step episode per robot on flat terrain; specialists run in the numpy runtime.", "",
-        "```", *lines, "```", "", ratio, "", "![returns](report.png)", "",
+        f"{len(pd)} PD robots x {args.transitions_per_robot} transitions, {args.epochs} epochs. Returns: {E} "
+        "deterministic 1000-step episodes per robot on flat terrain; specialists run in the numpy runtime.", "",
+        "```", *lines, "```", "", ratio, "", note, "", "![returns](report.png)", "",
         "Stage times (s): " + ", ".join(f"{k} {v:.0f}" for k, v in times.items()), ""]))
     print(f"\nwrote {out / 'report.md'}, {out / 'report.png'}, {out / 'results.json'}; specialists in "
           f"{out / 'specialists'} (run them without torch: examples/run_specialist.py); total {total / 60:.1f} min")
@@ -172,8 +180,9 @@ def _plot(res: dict, path: Path) -> None:
     fig = Figure(figsize=(6, 3.5), layout="constrained")
     ax = fig.add_subplot()
     x = np.arange(2)
-    ax.bar(x - 0.19, [res["teacher"]["train"], res["teacher"]["test"]], 0.38, label="teacher (Transformer)")
-    ax.bar(x + 0.19, [res["specialist"]["train"], res["specialist"]["test"]], 0.38, label="HyperDistill specialist")
+    for i, (key, label) in enumerate((("teacher", "teacher (Transformer)"), ("specialist", "HyperDistill specialist"),
+                                      ("zero_action", "zero action (reference)"))):
+        ax.bar(x + (i - 1) * 0.27, [res[key]["train"], res[key]["test"]], 0.27, label=label)
     ax.set_xticks(x, ["training robots", "held-out robots"])
     ax.set_ylabel("episode return (flat)")
     ax.legend()
