@@ -370,6 +370,9 @@ def test_cli_pd_collect_distill_export(teacher_dir, robots, tmp_path, capsys):
     assert main(["export", "--run", str(tmp_path / "run"), "--robot", str(gym_asset("humanoid")),
                  "--out", str(tmp_path / "h.npz")]) == 2
     assert "humanoid" in capsys.readouterr().err
+    assert main(["imitation", "--run", str(tmp_path / "run"), "--data", str(tmp_path / "data"),
+                 "--json", str(tmp_path / "kl.json")]) == 0
+    assert json.loads((tmp_path / "kl.json").read_text())["mean_kl"] >= 0
     assert main(["distill", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r2")]) == 2
 
 

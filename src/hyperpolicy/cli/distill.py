@@ -1,9 +1,10 @@
-"""HyperDistill commands: ``robots``-free steps of the pipeline.
+"""HyperDistill commands: the steps of the pipeline.
 
     hyperpolicy pd       --robots TRAIN --variants-per-robot 9 --out PD         PD robots (mutants)
     hyperpolicy collect  --teacher RUN --robots PD --transitions-per-robot N --out DATA
     hyperpolicy distill  --data DATA --student hyperdistill --out RUN [--eval-robots ...]
     hyperpolicy export   --run RUN --robot ROBOT.xml --format npz|onnx|safetensors --out FILE
+    hyperpolicy imitation --run RUN --data HELDOUT_DATA          KL to the teacher on unseen robots' states
 """
 
 from __future__ import annotations
@@ -55,6 +56,12 @@ def register(sub) -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--resume", action="store_true")
     p.set_defaults(func=distill_cmd)
+
+    p = sub.add_parser("imitation", help="KL(teacher || student) of a distilled student on a dataset's states")
+    p.add_argument("--run", required=True, help="distillation run")
+    p.add_argument("--data", required=True, help="teacher rollouts, e.g. `collect` on held-out robots")
+    p.add_argument("--json", default=None)
+    p.set_defaults(func=imitation_cmd)
 
     p = sub.add_parser("export", help="generate a robot's specialist MLP once and write it")
     p.add_argument("--run", required=True, help="distillation run (hyperdistill student)")
@@ -114,6 +121,20 @@ def distill_cmd(args) -> int:
     distill(cfg, out, resume=args.resume)
     if dist_info()[0] == 0:
         print(f"run written to {out}")
+    return 0
+
+
+def imitation_cmd(args) -> int:
+    from hyperpolicy.distill.evaluate import imitation_kl
+    from hyperpolicy.distill.train import load_student
+    from hyperpolicy.utils.io import atomic_write_json
+
+    res = imitation_kl(load_student(args.run), args.data)
+    for name, kl in res["per_robot"].items():
+        print(f"{name:<24} KL {kl:.5f}")
+    print(f"{'mean':<24} KL {res['mean_kl']:.5f}")
+    if args.json:
+        atomic_write_json(args.json, {"run": str(args.run), "data": str(args.data), **res})
     return 0
 
 
