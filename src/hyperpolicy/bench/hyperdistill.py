@@ -14,6 +14,7 @@ network, as the issue allows.
 
 from __future__ import annotations
 
+import argparse
 import json
 import platform
 import time
@@ -22,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+# the teacher settings of `bench modumorph` (its defaults), for teachers trained here when missing
+MODUMORPH_SETTINGS = argparse.Namespace(preset="cpu", episode_length=1000, epochs=4)
 MAIN_STUDENTS = ("hyperdistill", "modumorph", "tf_compressed", "modumorph_compressed", "multi_robot_mlp")
 
 
@@ -58,20 +61,18 @@ def _teacher(args, sets) -> Path:
 
     run = Path(args.teacher) if args.teacher else Path(args.modumorph_work) / "runs" / "metamorph_star_s0"
     if not (run / "checkpoints" / "last").exists():
-        ns = type("A", (), {"preset": "cpu", "episode_length": 1000, "epochs": 4})()
-        _train("metamorph_star", {}, sets["train"], 0, 147_456, ns, run)
+        _train("metamorph_star", {}, sets["train"], 0, 147_456, MODUMORPH_SETTINGS, run)
     return run
 
 
 def _sr_teachers(args, sets, n: int = 3) -> list[tuple[str, Path]]:
     from hyperpolicy.bench.modumorph import _train
 
-    ns = type("A", (), {"preset": "cpu", "episode_length": 1000, "epochs": 4})()
     out = []
     for robot in sets["train"][:n]:
         run = Path(args.modumorph_work) / "runs" / f"sr_mlp_{Path(robot).stem}_s0"
         if not (run / "checkpoints" / "last").exists():
-            _train("mlp", {}, [robot], 0, 12_288, ns, run)
+            _train("mlp", {}, [robot], 0, 12_288, MODUMORPH_SETTINGS, run)
         out.append((robot, run))
     return out
 
@@ -140,9 +141,11 @@ def run(args) -> int:
     import hyperpolicy.distill.pd
     import hyperpolicy.distill.train
     import hyperpolicy.rl.ppo  # noqa: F401
-    from hyperpolicy.distill.cost import robot_obs, specialist_row, student_row, teacher_row
+    from hyperpolicy.distill.cost import robot_obs, student_row, teacher_row
     from hyperpolicy.distill.dataset import merge_datasets
+    from hyperpolicy.distill.evaluate import imitation_kl
     from hyperpolicy.distill.students import LABELS
+    from hyperpolicy.distill.train import load_student
     from hyperpolicy.policies import build_policy, make_policy_config
     from hyperpolicy.rl.evaluate import evaluate_policy, load_run
     from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
@@ -197,10 +200,7 @@ def run(args) -> int:
             ev = _eval_student(rd, sets, args.eval_episodes)
             lap(f"eval_{student}_s{seed}", t0)
             results["students"][student][seed] = {k: v["mean_return"] for k, v in ev.items()}
-            from hyperpolicy.distill.evaluate import imitation_kl
-            from hyperpolicy.distill.train import load_student as _load
-
-            run_s = _load(rd)
+            run_s = load_student(rd)
             results.setdefault("imitation_kl", {}).setdefault(student, {})[seed] = {
                 k: imitation_kl(run_s, d)["mean_kl"] for k, d in imitation_data.items()}
             print(f"[bench] {student} s{seed}: train {ev['train']['mean_return']:.1f} "
@@ -242,10 +242,7 @@ def run(args) -> int:
             rd = _distill(d, "hyperdistill", 0, args.ablation_samples, args.batch_size,
                           work / "runs" / f"abl_{name}", ov)
             ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sets, args.eval_episodes).items()}
-            from hyperpolicy.distill.evaluate import imitation_kl
-            from hyperpolicy.distill.train import load_student as _load
-
-            run_a = _load(rd)
+            run_a = load_student(rd)
             ablations[name].update({f"kl_{k}": imitation_kl(run_a, d)["mean_kl"]
                                     for k, d in imitation_data.items()})
             lap(f"ablation_{name}", t0)
@@ -290,12 +287,10 @@ def run(args) -> int:
         thesis_no_cache = transformer_analytic_flops(thesis.config, fa=False)  # attention recomputed per step
         cost = {"teacher_thesis": teacher_row("ModuMorph teacher, thesis size (untrained)", thesis, obs),
                 "teacher": teacher_row("MetaMorph* teacher (cpu preset)", teacher.policy, obs, teacher.normalize)}
-        from hyperpolicy.distill.train import load_student
 
         for student in students:
             run_s = load_student(work / "runs" / f"{student}_s0")
-            row_fn = specialist_row if student == "hyperdistill" else student_row
-            cost[student] = row_fn(LABELS[student], run_s, cost_robot)
+            cost[student] = student_row(LABELS[student], run_s, cost_robot)  # HyperDistill: its specialist
     finally:
         torch.set_num_threads(threads)
     lap("cost", t0)

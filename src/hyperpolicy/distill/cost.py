@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_PROPRIO, OBS_STATE_MASK
+from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_PROPRIO
 from hyperpolicy.nn.flops import count_params, measured_flops, transformer_flops
 
 
@@ -105,13 +105,18 @@ def policy_row(name: str, policy: torch.nn.Module, actor: torch.nn.Module, obs: 
 
 
 @torch.no_grad()
-def teacher_row(name: str, policy, obs_np: dict[str, np.ndarray], normalize=None) -> dict[str, Any]:
-    """Cost of a PPO teacher's actor (``policy`` an ActorCritic) at batch 1."""
-    o = normalize(obs_np) if normalize else obs_np
-    obs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()}
+def torch_policy_row(name: str, policy: torch.nn.Module, obs: dict[str, torch.Tensor]) -> dict[str, Any]:
+    """Cost row of a torch policy (PPO actor-critic or distilled student) on its batch-1 inputs ``obs``."""
+    from hyperpolicy.nn.flops import mlp_flops
+
     actor, cfg = policy.actor, policy.config
     fa, hn = getattr(actor, "fa", False), getattr(actor, "hn", False)
-    analytic = transformer_analytic_flops(cfg, fa) if hasattr(cfg, "d_model") else None
+    if hasattr(cfg, "d_model"):
+        analytic = transformer_analytic_flops(cfg, fa)
+    else:  # (multi-robot) MLP over the flattened padded limbs
+        per_limb = cfg.state_dim + (cfg.context_dim if cfg.use_context else 0)
+        analytic = mlp_flops([cfg.max_limbs * per_limb + cfg.heightmap_dim, *cfg.hidden,
+                              cfg.max_limbs * cfg.max_joints])
     gen = (lambda: actor.generate(obs, ~obs["limb_mask"].bool())) if (fa or hn) else None
     row = policy_row(name, policy, actor, obs, analytic, gen)
     if hn:  # per step only the generated embedding/decoder of this robot run, not the HN itself
@@ -119,6 +124,12 @@ def teacher_row(name: str, policy, obs_np: dict[str, np.ndarray], normalize=None
                                   - (count_params(actor.fa_context) if fa else 0)
                                   + sum(s.numel for s in actor.hn_head.specs.values()) * cfg.max_limbs)
     return row
+
+
+def teacher_row(name: str, policy, obs_np: dict[str, np.ndarray], normalize=None) -> dict[str, Any]:
+    """Cost of a PPO teacher's actor (``policy`` an ActorCritic) at batch 1."""
+    o = normalize(obs_np) if normalize else obs_np
+    return torch_policy_row(name, policy, {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()})
 
 
 @torch.no_grad()
@@ -157,36 +168,15 @@ def specialist_row(name: str, run, robot: str | Path) -> dict[str, Any]:
     return row
 
 
-@torch.no_grad()
 def student_row(name: str, run, robot: str | Path) -> dict[str, Any]:
-    """Cost of a non-generating student (Transformer or MLP) on ``robot`` at batch 1."""
-    from hyperpolicy.distill.students import robot_table
+    """Cost of a distilled student on ``robot`` at batch 1 (HyperDistill: its specialist)."""
+    from hyperpolicy.distill.students import robot_table, student_inputs
     from hyperpolicy.envs.locomotion.env import load_robot
     from hyperpolicy.policies.hyperdistill import HyperDistillNet
 
     if isinstance(run.student.actor, HyperDistillNet):
         return specialist_row(name, run, robot)
     cfg = run.student.config
-    o = robot_obs(robot, run.task, run.task_overrides, None)
     table = robot_table([load_robot(robot)], run.bounds, cfg.max_limbs, cfg.max_joints, [robot])
-    if run.norm is not None:
-        o[OBS_PROPRIO] = run.norm.normalize(o[OBS_PROPRIO], o[OBS_STATE_MASK]).astype(np.float32)
-    o[OBS_CONTEXT] = table.context
-    obs = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()}
-    actor = run.student.actor
-    fa, hn = getattr(actor, "fa", False), getattr(actor, "hn", False)
-    if hasattr(cfg, "d_model"):
-        analytic = transformer_analytic_flops(cfg, fa)
-    else:
-        from hyperpolicy.nn.flops import mlp_flops
-
-        per_limb = cfg.state_dim + (cfg.context_dim if cfg.use_context else 0)
-        analytic = mlp_flops([cfg.max_limbs * per_limb + cfg.heightmap_dim, *cfg.hidden,
-                              cfg.max_limbs * cfg.max_joints])
-    gen = (lambda: actor.generate(obs, ~obs["limb_mask"].bool())) if (fa or hn) else None
-    row = policy_row(name, run.student, actor, obs, analytic, gen)
-    if hn:
-        row["params_per_step"] = (count_params(actor) - count_params(actor.hn_context) - count_params(actor.hn_head)
-                                  - (count_params(actor.fa_context) if fa else 0)
-                                  + sum(s.numel for s in actor.hn_head.specs.values()) * cfg.max_limbs)
-    return row
+    o = student_inputs(robot_obs(robot, run.task, run.task_overrides, None), run.norm, table, np.zeros(1, int))
+    return torch_policy_row(name, run.student, {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()})

@@ -14,10 +14,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from hyperpolicy.distill.students import robot_table
+from hyperpolicy.distill.students import gaussian_kl, robot_table, student_inputs
 from hyperpolicy.envs.locomotion.env import load_robot
-from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_PROPRIO, OBS_STATE_MASK
-from hyperpolicy.policies.hyperdistill import OBS_PARENT, HyperDistillNet
+from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK, OBS_HEIGHTMAP, OBS_PROPRIO
+from hyperpolicy.policies.hyperdistill import HyperDistillNet
 from hyperpolicy.rl.evaluate import run_episodes
 
 
@@ -49,11 +49,7 @@ def evaluate_student(run, robots: list[str | Path], episodes: int = 1, seed: int
             table = robot_table([load_robot(r) for r in robots], run.bounds, L, J, list(robots))
 
             def act(obs, assign):
-                o = dict(obs)
-                if run.norm is not None:
-                    o[OBS_PROPRIO] = run.norm.normalize(obs[OBS_PROPRIO], obs[OBS_STATE_MASK]).astype(np.float32)
-                o[OBS_CONTEXT] = table.context[assign]
-                o[OBS_PARENT] = table.parent[assign]
+                o = student_inputs(obs, run.norm, table, assign)
                 t = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()}
                 return student.action_mean(t).numpy()
 
@@ -82,13 +78,9 @@ def imitation_kl(run, data: str | Path, batch_size: int = 4096) -> dict[str, Any
         for i in range(0, len(d), batch_size):
             idx = np.arange(i, min(i + batch_size, len(d)))
             obs = batch_obs(d, table, norm_state, idx)
-            mean = run.student(obs)
             std_t = torch.from_numpy(np.where(d.action_std[idx] > 0, d.action_std[idx], 1.0))
-            mu_t = torch.from_numpy(d.action_mean[idx])
-            std_s = run.student.log_std.exp()
-            kl = torch.log(std_s / std_t) + (std_t**2 + (mu_t - mean) ** 2) / (2 * std_s**2) - 0.5
-            m = obs["action_mask"].to(kl.dtype)
-            per_sample[idx] = ((kl * m).sum(1) / m.sum(1).clamp_min(1.0)).numpy()  # per-sample gaussian_kl
+            per_sample[idx] = gaussian_kl(torch.from_numpy(d.action_mean[idx]), std_t, run.student(obs),
+                                          run.student.log_std.exp(), obs[OBS_ACTION_MASK], per_sample=True).numpy()
     finally:
         run.student.train(was_training)
     names = d.robot_names

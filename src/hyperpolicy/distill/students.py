@@ -23,11 +23,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK
+from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.morphology.features import ContextBounds, check_padding, limb_context, masks
 from hyperpolicy.morphology.tree import Morphology, MorphologyError
 from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.policies.base import Batch, LimbNetwork, PolicyConfig
+from hyperpolicy.policies.hyperdistill import OBS_PARENT
 
 STUDENTS: dict[str, tuple[str, dict[str, Any]]] = {
     "hyperdistill": ("hyperdistill", {}),
@@ -73,8 +74,9 @@ class StudentPolicy(nn.Module):
 
 
 def gaussian_kl(mu_t: torch.Tensor, std_t: torch.Tensor, mu_s: torch.Tensor, std_s: torch.Tensor,
-                mask: torch.Tensor) -> torch.Tensor:
-    """Mean over valid action slots of KL(N(mu_t, std_t) || N(mu_s, std_s)).
+                mask: torch.Tensor, per_sample: bool = False) -> torch.Tensor:
+    """Mean over valid action slots of KL(N(mu_t, std_t) || N(mu_s, std_s)): over the whole batch, or
+    (``per_sample``) over each row's slots, shape (B,).
 
     Per slot: log(std_s / std_t) + (std_t^2 + (mu_t - mu_s)^2) / (2 std_s^2) - 1/2; for equal stds this is
     (mu_t - mu_s)^2 / (2 std^2), i.e. a scaled MSE of the means.
@@ -82,6 +84,8 @@ def gaussian_kl(mu_t: torch.Tensor, std_t: torch.Tensor, mu_s: torch.Tensor, std
     std_s = std_s.expand_as(mu_s)
     kl = torch.log(std_s / std_t) + (std_t**2 + (mu_t - mu_s) ** 2) / (2 * std_s**2) - 0.5
     m = mask.to(kl.dtype)
+    if per_sample:
+        return (kl * m).sum(-1) / m.sum(-1).clamp_min(1.0)
     return (kl * m).sum() / m.sum().clamp_min(1.0)
 
 
@@ -94,6 +98,17 @@ class RobotTable:
     action_mask: np.ndarray  # (R, A) bool
     state_mask: np.ndarray  # (R, L, S) bool
     parent: np.ndarray  # (R, L) int64, -1 for the torso and padding
+
+
+def student_inputs(obs: dict[str, np.ndarray], norm, table: RobotTable, assign: np.ndarray) -> dict[str, np.ndarray]:
+    """A student's inputs from an environment observation batch: the teacher-normalised state and the
+    student's context and limb tree of robot ``assign[k]`` in env slot k (masks come from the env)."""
+    o = dict(obs)
+    if norm is not None:
+        o[OBS_PROPRIO] = norm.normalize(obs[OBS_PROPRIO], obs[OBS_STATE_MASK]).astype(np.float32)
+    o[OBS_CONTEXT] = table.context[assign]
+    o[OBS_PARENT] = table.parent[assign]
+    return o
 
 
 def student_bounds(morphs: list[Morphology], max_joints: int) -> ContextBounds:
@@ -141,4 +156,4 @@ def log_std_from(std: np.ndarray) -> torch.Tensor:
 
 
 __all__ = ["LABELS", "STUDENTS", "RobotTable", "StudentPolicy", "gaussian_kl", "robot_table", "student_bounds",
-           "student_policy_config", "flops_per_step_mlp", "log_std_from"]
+           "student_inputs", "student_policy_config", "flops_per_step_mlp", "log_std_from"]
