@@ -93,8 +93,8 @@ def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
 @contextlib.contextmanager
 def torch_threads(n: int) -> Iterator[None]:
     """Run the block with ``n`` torch intra-op threads. Rollouts on the batched env's worker processes use
-    1: with 2 threads on a 2-core machine torch's spinning threads starve the env workers (measured
-    6.5x slower teacher data collection, docs/design.md)."""
+    1: when the 2 cores are shared with another job, torch's spinning threads starve the env workers
+    (teacher collection measured 113 vs 746 transitions/s; no difference on an idle machine, docs/design.md)."""
     import torch
 
     old = torch.get_num_threads()

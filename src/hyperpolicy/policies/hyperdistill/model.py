@@ -56,7 +56,7 @@ class HyperDistillConfig(PolicyConfig):
     context_norm: bool = False
     """Divide the context embedding by sqrt(embed_dim) before the heads (as ModuMorph's hn_context_norm and
     HyperVLA). Adam moves every generated weight by ~lr x sum|e|: without it the first distillation epoch
-    spikes (KL 9.5 vs 0.47) but later epochs reach a lower loss (0.027 vs 0.043 after 6 epochs, measured in
+    spikes (KL 7.0 vs 0.33) but later epochs reach a lower loss (0.022 vs 0.032 after 6 epochs, measured in
     docs/design.md), so distillation leaves it off; HN-RL (PPO, KL early stopping) turns it on."""
 
     def __post_init__(self):
