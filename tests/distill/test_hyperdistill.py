@@ -232,8 +232,8 @@ def test_distill_learns_checkpoints_and_resumes_exactly(data_dir, student_dir, t
     distill(cfg, part, log=lambda s: None, max_epochs=1)
     distill(cfg, part, resume=True, log=lambda s: None)
     a, b = load_student(student_dir), load_student(part)
-    for k, v in a.student.state_dict().items():
-        assert torch.equal(v, b.student.state_dict()[k]), k
+    for k, v in a.policy.state_dict().items():
+        assert torch.equal(v, b.policy.state_dict()[k]), k
     with pytest.raises(FileExistsError, match="--resume"):
         distill(cfg, student_dir, log=lambda s: None)
     with pytest.raises(ValueError, match="unknown config key"):
@@ -286,10 +286,10 @@ def test_runtime_equals_student_on_an_unseen_robot(student, robots, tmp_path):
         n = sp.n
         assert np.allclose(state, obs[OBS_PROPRIO][:n], atol=1e-5)
         o = {k: torch.from_numpy(v[None]) for k, v in obs.items()}
-        o[OBS_PROPRIO] = torch.from_numpy(student.norm.normalize(obs[OBS_PROPRIO], obs["state_mask"])[None])
+        o[OBS_PROPRIO] = torch.from_numpy(student.obs_norm.normalize(obs[OBS_PROPRIO], obs["state_mask"])[None])
         o[OBS_CONTEXT] = torch.from_numpy(table.context)
         with torch.no_grad():
-            ref = student.student.action_mean(o)[0].numpy().reshape(L, J)[:n]
+            ref = student.policy.action_mean(o)[0].numpy().reshape(L, J)[:n]
         assert np.abs(sp.forward(state) - ref).max() <= 1e-5
         ctrl = sp.act(env.data)
         assert ctrl.shape == (len(meta["actuator_names"]),)
@@ -406,7 +406,7 @@ def test_height_map_task_end_to_end(robots, tmp_path):
     run = distill(DistillConfig(data=str(data), epochs=1, batch_size=16, student_overrides=dict(TINY_HD)),
                   tmp_path / "s", log=lambda s: None)
     student = load_student(run)
-    assert student.student.actor.heightmap is not None
+    assert student.policy.actor.heightmap is not None
     arrays, meta = generate_specialist(student, robots[3])
     sp = Specialist(arrays, meta)
     env = LocomotionEnv(robots[3], "variable_terrain", {"episode_length": 20})
@@ -414,10 +414,10 @@ def test_height_map_task_end_to_end(robots, tmp_path):
     env.close()
     table = robot_table([load_robot(robots[3])], student.bounds, L, J, [robots[3]])
     o = {k: torch.from_numpy(v[None]) for k, v in obs.items()}
-    o[OBS_PROPRIO] = torch.from_numpy(student.norm.normalize(obs[OBS_PROPRIO], obs["state_mask"])[None])
+    o[OBS_PROPRIO] = torch.from_numpy(student.obs_norm.normalize(obs[OBS_PROPRIO], obs["state_mask"])[None])
     o[OBS_CONTEXT] = torch.from_numpy(table.context)
     with torch.no_grad():
-        ref = student.student.action_mean(o)[0].numpy().reshape(L, J)[: sp.n]
+        ref = student.policy.action_mean(o)[0].numpy().reshape(L, J)[: sp.n]
     got = sp.forward(obs[OBS_PROPRIO][: sp.n], obs[OBS_HEIGHTMAP])
     assert np.abs(got - ref).max() <= 1e-5
     with pytest.raises(SpecialistError, match="height map"):
@@ -432,16 +432,16 @@ def test_height_map_task_end_to_end(robots, tmp_path):
 
 def test_imitation_kl_per_robot_equals_the_training_loss(student, data_dir):
     from hyperpolicy.distill.evaluate import imitation_kl
-    from hyperpolicy.distill.train import batch_obs
+    from hyperpolicy.distill.students import batch_obs
 
     res = imitation_kl(student, data_dir)
     d = load_dataset(data_dir)
     table = robot_table([load_robot(f) for f in d.robot_files], student.bounds, L, J, d.robot_files)
-    norm_state = student.norm.normalize(d.state, d.state_mask[d.robot_id]).astype(np.float32)
+    norm_state = student.obs_norm.normalize(d.state, d.state_mask[d.robot_id]).astype(np.float32)
     for r, name in enumerate(d.robot_names):
         idx = np.flatnonzero(d.robot_id == r)
         obs = batch_obs(d, table, norm_state, idx)
         with torch.no_grad():
             kl = gaussian_kl(torch.from_numpy(d.action_mean[idx]), torch.from_numpy(d.action_std[idx]).clamp_min(1e-8),
-                             student.student(obs), student.student.log_std.exp(), obs[OBS_ACTION_MASK])
+                             student.policy(obs), student.policy.log_std.exp(), obs[OBS_ACTION_MASK])
         assert np.isclose(res["per_robot"][name], kl.item(), rtol=1e-5)

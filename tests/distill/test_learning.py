@@ -11,7 +11,7 @@ from hyperpolicy.distill.collect import collect
 from hyperpolicy.distill.config import DistillConfig
 from hyperpolicy.distill.evaluate import evaluate_student, imitation_kl
 from hyperpolicy.distill.students import StudentPolicy
-from hyperpolicy.distill.train import StudentRun, distill, load_student
+from hyperpolicy.distill.train import distill, load_student, student_run
 from hyperpolicy.morphology.design import generate_robots, write_robot_set
 from hyperpolicy.rl.evaluate import evaluate_policy, load_run
 
@@ -30,8 +30,9 @@ def test_specialists_reach_most_of_the_teacher_return(tmp_path):
     ref = evaluate_policy(teacher, files, episodes=1, deterministic=True)["mean_return"]
     # imitation on fresh teacher rollouts, against the same student before training
     torch.manual_seed(0)
-    init = StudentPolicy(trained.student.policy_name, trained.student.config, trained.student.log_std)
-    baseline = StudentRun(trained.config, init, trained.norm, trained.bounds, trained.path, 0, trained.manifest)
+    init = StudentPolicy(trained.policy.policy_name, trained.policy.config, trained.policy.log_std)
+    baseline = student_run(trained.config, init, trained.obs_norm, trained.bounds, trained.path, 0,
+                           trained.info["manifest"])
     kl, kl0 = imitation_kl(trained, fresh)["mean_kl"], imitation_kl(baseline, fresh)["mean_kl"]
     print(f"teacher {ref:.1f}, specialist {student:.1f}; imitation KL {kl:.4f} (untrained student: {kl0:.4f})")
     assert np.isfinite(student) and student >= 0.7 * ref

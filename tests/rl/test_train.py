@@ -12,10 +12,11 @@ import torch
 from safetensors.torch import load_file
 
 from hyperpolicy.cli import main
-from hyperpolicy.rl.checkpoint import CheckpointError, load_checkpoint, resolve
 from hyperpolicy.rl.config import PPOConfig, TrainConfig
 from hyperpolicy.rl.evaluate import evaluate_policy, load_run
-from hyperpolicy.rl.ppo import TrainingDivergedError, train
+from hyperpolicy.rl.ppo import train
+from hyperpolicy.runs import TrainingDivergedError
+from hyperpolicy.runs.checkpoint import CheckpointError, load_checkpoint, resolve
 
 TINY = {"d_model": 16, "n_layers": 1, "n_heads": 2, "d_ff": 32}
 

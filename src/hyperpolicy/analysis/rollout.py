@@ -22,7 +22,8 @@ import torch
 
 from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK
 from hyperpolicy.morphology.tree import Morphology
-from hyperpolicy.rl.evaluate import LoadedRun, load_run
+from hyperpolicy.rl.evaluate import load_run
+from hyperpolicy.runs import Run
 from hyperpolicy.utils.io import atomic_path
 
 
@@ -30,8 +31,8 @@ class RolloutError(ValueError):
     """A run / robot / task combination that cannot be rolled out; the message names the file."""
 
 
-def as_run(run: str | os.PathLike | LoadedRun) -> LoadedRun:
-    return run if isinstance(run, LoadedRun) else load_run(run)
+def as_run(run: str | os.PathLike | Run) -> Run:
+    return run if isinstance(run, Run) else load_run(run)
 
 
 def actuated_joint_names(morph: Morphology) -> list[str]:
@@ -46,7 +47,7 @@ def _check_robot_path(robot) -> None:
         raise RolloutError(f"{robot}: robot file not found")
 
 
-def make_env(run: LoadedRun, robot, steps: int, task: str | None = None, render_size: tuple[int, int] | None = None):
+def make_env(run: Run, robot, steps: int, task: str | None = None, render_size: tuple[int, int] | None = None):
     """A :class:`LocomotionEnv` for ``robot`` with the run's task config and an episode of ``steps``.
 
     Raises :class:`RolloutError` when the task's padding or heightmap does not match the policy, and
@@ -55,8 +56,8 @@ def make_env(run: LoadedRun, robot, steps: int, task: str | None = None, render_
     from hyperpolicy.envs.locomotion import LocomotionEnv
 
     _check_robot_path(robot)
-    task = task or run.config.task
-    config = {**run.config.task_overrides, "episode_length": max(int(steps), 1)}
+    task = task or run.task
+    config = {**run.task_overrides, "episode_length": max(int(steps), 1)}
     pcfg = run.policy.config
     env = LocomotionEnv(robot, task, config, render_mode="rgb_array" if render_size else None,
                         render_size=render_size or (240, 320), context_bounds=run.bounds)
@@ -72,7 +73,7 @@ def make_env(run: LoadedRun, robot, steps: int, task: str | None = None, render_
 
 
 @torch.no_grad()
-def rollout(run: str | os.PathLike | LoadedRun, robot: str | os.PathLike | Morphology, steps: int = 300,
+def rollout(run: str | os.PathLike | Run, robot: str | os.PathLike | Morphology, steps: int = 300,
             *, task: str | None = None, deterministic: bool = True, render: bool = False,
             width: int = 320, height: int = 240, seed: int = 0) -> dict[str, Any]:
     """Run the policy for ``steps`` control steps on one robot.
@@ -136,10 +137,9 @@ def rollout(run: str | os.PathLike | LoadedRun, robot: str | os.PathLike | Morph
     }
 
 
-def _batch(run: LoadedRun, obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+def _batch(run: Run, obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     """One env observation -> a normalised batch of one: {key: (1, ...) tensor}."""
-    batched = {k: v[None] for k, v in obs.items()}
-    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in run.normalize(batched).items()}
+    return run.batch({k: v[None] for k, v in obs.items()})
 
 
 def _mp4_writer_available() -> bool:

@@ -73,21 +73,14 @@ def _robot_sets(work: Path, n_train: int, n_test: int) -> dict[str, list[str]]:
 
 def _train(policy: str, overrides: dict, robots: list[str], seed: int, steps: int, args, out: Path) -> Path:
     from hyperpolicy.rl.config import PPOConfig, TrainConfig
-    from hyperpolicy.rl.ppo import train
+    from hyperpolicy.rl.ppo import train_or_resume
 
     cfg = TrainConfig(policy=policy, task="flat", robots=tuple(robots), seed=seed, preset=args.preset,
                       policy_overrides=overrides, task_overrides={"episode_length": args.episode_length},
                       ppo=PPOConfig(total_steps=steps, num_envs=16 if len(robots) > 1 else 8, rollout_steps=128,
                                     epochs=args.epochs, minibatch_size=512,
                                     target_kl=None if policy == "mlp" else 0.05, checkpoint_every=20))
-    done = out / "checkpoints" / "last"
-    if done.exists() and (out / "metrics.jsonl").exists():
-        n = len((out / "metrics.jsonl").read_text().splitlines())
-        if n >= cfg.ppo.num_iterations:
-            print(f"[bench] {out} already trained ({n} iterations), reusing it")
-            return out
-        return train(cfg, out, resume=True)
-    return train(cfg, out)
+    return train_or_resume(cfg, out)
 
 
 def _evaluate(run_dir: Path, sets: dict[str, list[str]], which: list[str]) -> dict:

@@ -25,17 +25,16 @@ from hyperpolicy.envs.locomotion.keys import (
     OBS_PROPRIO,
     OBS_STATE_MASK,
 )
-from hyperpolicy.rl.evaluate import LoadedRun
+from hyperpolicy.runs import Run
 from hyperpolicy.utils.io import sha256_file, torch_threads
 
 
-def _new_manifest(teacher: LoadedRun, robot_files: list[Path], n: int, seed: int, env: BatchedLocomotionEnv,
+def _new_manifest(teacher: Run, robot_files: list[Path], n: int, seed: int, env: BatchedLocomotionEnv,
                   deterministic: bool) -> dict:
-    cfg = teacher.config
-    return {"format": FORMAT, "task": cfg.task, "task_overrides": cfg.task_overrides,
-            "teacher": {"run": str(teacher.path), "policy": cfg.policy, "iteration": teacher.iteration,
+    return {"format": FORMAT, "task": teacher.task, "task_overrides": teacher.task_overrides,
+            "teacher": {"run": str(teacher.path), "policy": teacher.config.policy, "iteration": teacher.step,
                         "policy_config": teacher.policy.config.to_dict(),
-                        "config_sha256": sha256_file(teacher.path / "config.json")},
+                        "config_sha256": sha256_file(teacher.dir.config_path)},
             "max_limbs": env.config.max_limbs, "max_joints": env.config.max_joints,
             "state_dim": env.state_dim, "heightmap_dim": env.heightmap_dim,
             "transitions_per_robot": n, "seed": seed, "deterministic_actions": deterministic,
@@ -44,7 +43,7 @@ def _new_manifest(teacher: LoadedRun, robot_files: list[Path], n: int, seed: int
             "chunks": []}
 
 
-def _save_teacher_normalizer(teacher: LoadedRun, out: Path) -> None:
+def _save_teacher_normalizer(teacher: Run, out: Path) -> None:
     """The student reuses the teacher's observation normaliser: store it with the data."""
     from safetensors.numpy import save_file
 
@@ -56,7 +55,7 @@ def _save_teacher_normalizer(teacher: LoadedRun, out: Path) -> None:
         save_file({k: np.asarray(v, np.float64) for k, v in teacher.obs_norm.state_dict().items()}, str(tmp))
 
 
-def collect(teacher: LoadedRun, robot_files: list[str | Path], transitions_per_robot: int, out: str | Path, *,
+def collect(teacher: Run, robot_files: list[str | Path], transitions_per_robot: int, out: str | Path, *,
             envs_per_robot: int = 4, robots_per_batch: int = 8, seed: int = 0, deterministic: bool = False,
             resume: bool = False, progress: bool = True, log: Callable[[str], None] = print) -> Path:
     """Collect ``transitions_per_robot`` teacher transitions for every robot into dataset ``out``."""
@@ -109,8 +108,8 @@ def _collect_groups(teacher, files, todo, steps, envs_per_robot, robots_per_batc
     for g in range(0, len(todo), robots_per_batch):
         group = todo[g: g + robots_per_batch]
         assign = [r for r in range(len(group)) for _ in range(envs_per_robot)]
-        env = BatchedLocomotionEnv([str(files[i]) for i in group], num_envs=len(assign), task=teacher.config.task,
-                                   config=teacher.config.task_overrides, fixed_robots=assign,
+        env = BatchedLocomotionEnv([str(files[i]) for i in group], num_envs=len(assign), task=teacher.task,
+                                   config=teacher.task_overrides, fixed_robots=assign,
                                    context_bounds=teacher.bounds, num_workers=teacher.config.ppo.num_workers)
         try:
             if manifest is None:
@@ -129,7 +128,7 @@ def _collect_groups(teacher, files, todo, steps, envs_per_robot, robots_per_batc
                 if "heightmap" in buf:
                     buf["heightmap"][t] = obs[OBS_HEIGHTMAP]
                 with torch.no_grad():
-                    o = {k: torch.from_numpy(v) for k, v in teacher.normalize(obs).items()}
+                    o = teacher.batch(obs)
                     mean = teacher.policy.action_mean(o)  # (N, A), padded slots 0
                     actions = mean
                     if not deterministic:  # a sample of the teacher's Gaussian (actor only, no critic pass)

@@ -148,7 +148,7 @@ def specialist_row(name: str, run, robot: str | Path) -> dict[str, Any]:
     obs = robot_obs(robot, run.task, run.task_overrides, None)
     state = obs[OBS_PROPRIO][0, : sp.n].astype(np.float32)
     x = torch.from_numpy(state)[None]
-    net, cfg = run.student.actor, run.student.config
+    net, cfg = run.policy.actor, run.policy.config
     table = robot_table([load_robot(robot)], run.bounds, cfg.max_limbs, cfg.max_joints, [robot])
     ctx, lm, par = (torch.from_numpy(table.context), torch.from_numpy(table.limb_mask), torch.from_numpy(table.parent))
     row = {"method": name, "params_total": count_params(net), "params_per_step": sp.num_params,
@@ -174,9 +174,9 @@ def student_row(name: str, run, robot: str | Path) -> dict[str, Any]:
     from hyperpolicy.envs.locomotion.env import load_robot
     from hyperpolicy.policies.hyperdistill import HyperDistillNet
 
-    if isinstance(run.student.actor, HyperDistillNet):
+    if isinstance(run.policy.actor, HyperDistillNet):
         return specialist_row(name, run, robot)
-    cfg = run.student.config
+    cfg = run.policy.config
     table = robot_table([load_robot(robot)], run.bounds, cfg.max_limbs, cfg.max_joints, [robot])
-    o = student_inputs(robot_obs(robot, run.task, run.task_overrides, None), run.norm, table, np.zeros(1, int))
-    return torch_policy_row(name, run.student, {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()})
+    o = student_inputs(robot_obs(robot, run.task, run.task_overrides, None), run.obs_norm, table, np.zeros(1, int))
+    return torch_policy_row(name, run.policy, {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()})

@@ -14,27 +14,28 @@ from typing import Any
 import numpy as np
 import torch
 
-from hyperpolicy.distill.students import gaussian_kl, robot_table, student_inputs
+from hyperpolicy.distill.dataset import load_dataset
+from hyperpolicy.distill.export import generate_specialist
+from hyperpolicy.distill.students import batch_obs, gaussian_kl, robot_table, student_inputs
 from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK, OBS_HEIGHTMAP, OBS_PROPRIO
 from hyperpolicy.policies.hyperdistill import HyperDistillNet
-from hyperpolicy.rl.evaluate import run_episodes
+from hyperpolicy.runs import Run, run_episodes
+from hyperpolicy.runtime import Specialist
+from hyperpolicy.utils.tensors import to_torch
 
 
 @torch.no_grad()
-def evaluate_student(run, robots: list[str | Path], episodes: int = 1, seed: int = 12345,
+def evaluate_student(run: Run, robots: list[str | Path], episodes: int = 1, seed: int = 12345,
                      use_runtime: bool = True) -> dict[str, Any]:
-    """Deterministic returns of a :class:`~hyperpolicy.distill.train.StudentRun` on ``robots``."""
-    student = run.student
+    """Deterministic returns of a distilled student (a :class:`Run` of kind ``distill``) on ``robots``."""
+    student = run.policy
     was_training = student.training
     student.eval()
     try:
         cfg = student.config
         L, J = cfg.max_limbs, cfg.max_joints
         if use_runtime and isinstance(student.actor, HyperDistillNet):
-            from hyperpolicy.distill.export import generate_specialist
-            from hyperpolicy.runtime import Specialist
-
             specs = [Specialist(*generate_specialist(run, r)) for r in robots]
 
             def act(obs, assign):
@@ -49,9 +50,7 @@ def evaluate_student(run, robots: list[str | Path], episodes: int = 1, seed: int
             table = robot_table([load_robot(r) for r in robots], run.bounds, L, J, list(robots))
 
             def act(obs, assign):
-                o = student_inputs(obs, run.norm, table, assign)
-                t = {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()}
-                return student.action_mean(t).numpy()
+                return student.action_mean(to_torch(student_inputs(obs, run.obs_norm, table, assign))).numpy()
 
         return run_episodes(act, [str(r) for r in robots], run.task, run.task_overrides, episodes, seed)
     finally:
@@ -59,30 +58,27 @@ def evaluate_student(run, robots: list[str | Path], episodes: int = 1, seed: int
 
 
 @torch.no_grad()
-def imitation_kl(run, data: str | Path, batch_size: int = 4096) -> dict[str, Any]:
+def imitation_kl(run: Run, data: str | Path, batch_size: int = 4096) -> dict[str, Any]:
     """How closely a student imitates the teacher on the states of dataset ``data`` (e.g. teacher rollouts
     on held-out robots): mean KL(teacher || student) over valid actuators, overall and per robot."""
-    from hyperpolicy.distill.dataset import load_dataset
-    from hyperpolicy.distill.train import batch_obs
-
     d = load_dataset(data)
-    cfg = run.student.config
+    cfg = run.policy.config
     table = robot_table([load_robot(f) for f in d.robot_files], run.bounds, cfg.max_limbs, cfg.max_joints,
                         d.robot_files)
-    norm_state = (run.norm.normalize(d.state, d.state_mask[d.robot_id]) if run.norm is not None
+    norm_state = (run.obs_norm.normalize(d.state, d.state_mask[d.robot_id]) if run.obs_norm is not None
                   else d.state).astype(np.float32)
-    was_training = run.student.training
-    run.student.eval()
+    was_training = run.policy.training
+    run.policy.eval()
     per_sample = np.zeros(len(d))
     try:
         for i in range(0, len(d), batch_size):
             idx = np.arange(i, min(i + batch_size, len(d)))
             obs = batch_obs(d, table, norm_state, idx)
             std_t = torch.from_numpy(np.where(d.action_std[idx] > 0, d.action_std[idx], 1.0))
-            per_sample[idx] = gaussian_kl(torch.from_numpy(d.action_mean[idx]), std_t, run.student(obs),
-                                          run.student.log_std.exp(), obs[OBS_ACTION_MASK], per_sample=True).numpy()
+            per_sample[idx] = gaussian_kl(torch.from_numpy(d.action_mean[idx]), std_t, run.policy(obs),
+                                          run.policy.log_std.exp(), obs[OBS_ACTION_MASK], per_sample=True).numpy()
     finally:
-        run.student.train(was_training)
+        run.policy.train(was_training)
     names = d.robot_names
     per_robot = {names[r]: float(per_sample[d.robot_id == r].mean()) for r in np.unique(d.robot_id)}
     return {"mean_kl": float(per_sample.mean()), "per_robot": per_robot}

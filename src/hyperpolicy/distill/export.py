@@ -23,12 +23,12 @@ import torch
 from torch import nn
 
 from hyperpolicy.distill.students import robot_table
-from hyperpolicy.distill.train import StudentRun
 from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.morphology.features import FeatureExtractor, check_padding
 from hyperpolicy.morphology.mjcf import compile_model
 from hyperpolicy.morphology.tree import MorphologyError
 from hyperpolicy.policies.hyperdistill import HyperDistillNet
+from hyperpolicy.runs import Run
 from hyperpolicy.runtime import FORMAT, Specialist
 from hyperpolicy.utils.io import atomic_path
 
@@ -40,9 +40,9 @@ class ExportError(ValueError):
 
 
 @torch.no_grad()
-def generate_specialist(run: StudentRun, robot: str | Path) -> tuple[dict[str, np.ndarray], dict]:
+def generate_specialist(run: Run, robot: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     """(arrays, meta) of ``robot``'s specialist: one hypernetwork call, then plain tensors."""
-    net = run.student.actor
+    net = run.policy.actor
     if not isinstance(net, HyperDistillNet):
         raise ExportError(f"{run.path}: student '{run.config.student}' generates no base MLP; only hyperdistill "
                           "students export a specialist")
@@ -77,8 +77,8 @@ def generate_specialist(run: StudentRun, robot: str | Path) -> tuple[dict[str, n
         hm_layers = len(linears)
     # the teacher's normaliser, restricted to this robot's limbs
     state_mask = table.state_mask[0, :n]
-    if run.norm is not None:
-        mean, std, clip = run.norm.mean[:n], np.sqrt(run.norm.var[:n] + run.norm.eps), run.norm.clip
+    if run.obs_norm is not None:
+        mean, std, clip = run.obs_norm.mean[:n], np.sqrt(run.obs_norm.var[:n] + run.obs_norm.eps), run.obs_norm.clip
     else:
         mean, std, clip = np.zeros((n, S)), np.ones((n, S)), 1e9
     arrays.update({"obs_mean": mean.astype(np.float64), "obs_std": std.astype(np.float64),
@@ -102,7 +102,7 @@ def generate_specialist(run: StudentRun, robot: str | Path) -> tuple[dict[str, n
             "body_names": [limb.name for limb in morph.limbs],
             "joint_names": [j.name for j in joints],
             "actuator_names": [j.actuator for j in joints if j.actuated],  # the order of action_slot
-            "generated_by": {"run": str(run.path), "epoch": run.epoch, "student": run.config.student},
+            "generated_by": {"run": str(run.path), "epoch": run.step, "student": run.config.student},
             "generation_seconds": gen_s}
     return arrays, meta
 
@@ -179,7 +179,7 @@ def _write_onnx(arrays: dict[str, np.ndarray], meta: dict, out: Path) -> None:
         onnx.save(model, str(tmp))
 
 
-def export(run: StudentRun, robot: str | Path, out: str | Path, fmt: str = "npz") -> tuple[Path, dict]:
+def export(run: Run, robot: str | Path, out: str | Path, fmt: str = "npz") -> tuple[Path, dict]:
     arrays, meta = generate_specialist(run, robot)
     return write_specialist(arrays, meta, out, fmt), meta
 

@@ -23,7 +23,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_PROPRIO, OBS_STATE_MASK
+from hyperpolicy.envs.locomotion.keys import (
+    OBS_ACTION_MASK,
+    OBS_CONTEXT,
+    OBS_HEIGHTMAP,
+    OBS_LIMB_MASK,
+    OBS_PROPRIO,
+    OBS_STATE_MASK,
+)
 from hyperpolicy.morphology.features import ContextBounds, check_padding, limb_context, masks
 from hyperpolicy.morphology.tree import Morphology, MorphologyError
 from hyperpolicy.policies import build_policy, make_policy_config
@@ -157,3 +164,17 @@ def log_std_from(std: np.ndarray) -> torch.Tensor:
 
 __all__ = ["LABELS", "STUDENTS", "RobotTable", "StudentPolicy", "gaussian_kl", "robot_table", "student_bounds",
            "student_inputs", "student_policy_config", "flops_per_step_mlp", "log_std_from"]
+
+
+def batch_obs(data, table, norm_state: np.ndarray, idx: np.ndarray) -> dict[str, torch.Tensor]:
+    """Student batch for transitions ``idx``: normalised state + the robots' context and masks."""
+    rid = data.robot_id[idx]
+    obs = {OBS_PROPRIO: torch.from_numpy(norm_state[idx]),  # (B, L, S)
+           OBS_CONTEXT: torch.from_numpy(table.context[rid]),  # (B, L, C)
+           OBS_LIMB_MASK: torch.from_numpy(table.limb_mask[rid]),  # (B, L)
+           OBS_STATE_MASK: torch.from_numpy(table.state_mask[rid]),
+           OBS_ACTION_MASK: torch.from_numpy(table.action_mask[rid]),  # (B, A)
+           OBS_PARENT: torch.from_numpy(table.parent[rid])}  # (B, L)
+    if data.heightmap is not None:
+        obs[OBS_HEIGHTMAP] = torch.from_numpy(data.heightmap[idx])
+    return obs

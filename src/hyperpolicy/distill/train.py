@@ -23,9 +23,11 @@ import numpy as np
 import torch
 
 from hyperpolicy.distill.config import DistillConfig
-from hyperpolicy.distill.dataset import load_dataset, load_teacher_normalizer
+from hyperpolicy.distill.dataset import load_dataset, load_teacher_normalizer, read_manifest
+from hyperpolicy.distill.evaluate import evaluate_student
 from hyperpolicy.distill.students import (
     StudentPolicy,
+    batch_obs,
     gaussian_kl,
     log_std_from,
     robot_table,
@@ -35,17 +37,25 @@ from hyperpolicy.distill.students import (
 from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.envs.locomotion.keys import (
     OBS_ACTION_MASK,
-    OBS_CONTEXT,
-    OBS_HEIGHTMAP,
-    OBS_LIMB_MASK,
-    OBS_PROPRIO,
-    OBS_STATE_MASK,
 )
+from hyperpolicy.envs.normalizer import RunningNormalizer
 from hyperpolicy.morphology.features import ContextBounds
-from hyperpolicy.policies.hyperdistill import OBS_PARENT
-from hyperpolicy.rl.checkpoint import load_checkpoint, load_model_weights, optimizer_from_tensors, save_checkpoint
-from hyperpolicy.rl.ppo import TrainingDivergedError
+from hyperpolicy.policies import POLICIES
+from hyperpolicy.runs import (
+    CheckpointError,
+    Run,
+    RunDir,
+    TrainingDivergedError,
+    load_checkpoint,
+    load_model_weights,
+    save_checkpoint,
+)
+from hyperpolicy.runs.checkpoint import optimizer_from_tensors
+from hyperpolicy.utils.config import config_from_dict
 from hyperpolicy.utils.io import atomic_write_json
+
+KIND = "distill"
+DATA_MANIFEST = "data_manifest.json"
 
 
 def dist_info() -> tuple[int, int]:
@@ -63,20 +73,6 @@ def _init_distributed() -> bool:
     return True
 
 
-def batch_obs(data, table, norm_state: np.ndarray, idx: np.ndarray) -> dict[str, torch.Tensor]:
-    """Student batch for transitions ``idx``: normalised state + the robots' context and masks."""
-    rid = data.robot_id[idx]
-    obs = {OBS_PROPRIO: torch.from_numpy(norm_state[idx]),  # (B, L, S)
-           OBS_CONTEXT: torch.from_numpy(table.context[rid]),  # (B, L, C)
-           OBS_LIMB_MASK: torch.from_numpy(table.limb_mask[rid]),  # (B, L)
-           OBS_STATE_MASK: torch.from_numpy(table.state_mask[rid]),
-           OBS_ACTION_MASK: torch.from_numpy(table.action_mask[rid]),  # (B, A)
-           OBS_PARENT: torch.from_numpy(table.parent[rid])}  # (B, L)
-    if data.heightmap is not None:
-        obs[OBS_HEIGHTMAP] = torch.from_numpy(data.heightmap[idx])
-    return obs
-
-
 def _samples_per_epoch(cfg: DistillConfig, n: int) -> tuple[int, int]:
     """(epochs, batches per epoch) for this config and dataset size."""
     per_epoch = max(1, n // cfg.batch_size)
@@ -91,14 +87,15 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
     """Train student ``cfg.student`` on dataset ``cfg.data`` into run directory ``out``; returns it."""
     from torch.utils.tensorboard import SummaryWriter
 
-    out = Path(out)
+    rd = RunDir(out)
+    out = rd.path
     started_dist = _init_distributed()
     rank, world = dist_info()
     try:
         # ------------------------------------------------------------------------------ SETUP
         if resume:
-            cfg = DistillConfig.load(out / "config.json")
-        elif (out / "config.json").exists():
+            cfg = _saved_config(rd)
+        elif rd.exists():
             raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
         torch.manual_seed(cfg.seed)
         data = load_dataset(cfg.data)
@@ -109,7 +106,7 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
         norm_state = (norm.normalize(data.state, data.state_mask[data.robot_id]) if norm is not None
                       else data.state).astype(np.float32)
         morphs = [load_robot(f) for f in data.robot_files]
-        bounds = (ContextBounds.load(out / "context_bounds.json") if resume
+        bounds = (ContextBounds.load(rd.context_bounds_path) if resume
                   else student_bounds(morphs, J))
         table = robot_table(morphs, bounds, L, J, data.robot_files)
         teacher_cfg = _teacher_policy_config(m)
@@ -129,15 +126,13 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
             history = ckpt["state"].get("history", [])
             torch.set_rng_state(torch.tensor(ckpt["state"]["torch_rng"], dtype=torch.uint8))
         elif rank == 0:
-            out.mkdir(parents=True, exist_ok=True)
-            atomic_write_json(out / "config.json", {**cfg.to_dict(), "policy": policy_name,
-                                                    "policy_config": pcfg.to_dict()})
-            bounds.save(out / "context_bounds.json")
-            atomic_write_json(out / "data_manifest.json", {k: v for k, v in m.items() if k not in ("chunks", "robots")})
+            rd.write_config(KIND, {**cfg.to_dict(), "policy": policy_name, "policy_config": pcfg.to_dict()})
+            bounds.save(rd.context_bounds_path)
+            atomic_write_json(out / DATA_MANIFEST, _manifest_summary(m))
         model: torch.nn.Module = student
         if world > 1:
             model = torch.nn.parallel.DistributedDataParallel(student)
-        writer = SummaryWriter(str(out / "tb")) if rank == 0 else None
+        writer = SummaryWriter(str(rd.tb_dir)) if rank == 0 else None
         if rank == 0:
             log(f"[distill] {cfg.student} ({policy_name}): {sum(p.numel() for p in student.parameters()):,} params, "
                 f"{len(data):,} transitions of {len(morphs)} robots, {epochs} epochs x {per_epoch} batches of "
@@ -174,9 +169,7 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
             last = epoch == stop
             if rank == 0 and (cfg.eval_robots or cfg.heldout_robots) and (
                     last or (cfg.eval_every and epoch % cfg.eval_every == 0)):
-                from hyperpolicy.distill.evaluate import evaluate_student
-
-                run = StudentRun(cfg, student, norm, bounds, out, epoch, m)
+                run = student_run(cfg, student, norm, bounds, out, epoch, _manifest_summary(m))
                 for name, robots in (("train", cfg.eval_robots), ("heldout", cfg.heldout_robots)):
                     if robots:
                         res = evaluate_student(run, list(robots), episodes=cfg.eval_episodes)
@@ -190,13 +183,12 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
                 evals = " ".join(f"{k[5:]} {v:.1f}" for k, v in row.items() if k.startswith("eval/"))
                 log(f"[distill] epoch {epoch}/{epochs} loss {row['loss']:.5f} {row['samples_per_s']:.0f} samples/s "
                     f"{evals}".rstrip())
-                with open(out / "metrics.jsonl", "a") as f:
-                    f.write(json.dumps(row) + "\n")
+                rd.append_metrics(row)
             # ---------------------------------------------------------------------------- SAVE
             if rank == 0 and (epoch % cfg.checkpoint_every == 0 or epoch == epochs or last):
-                extra = {f"obs/{k}": v for k, v in norm.state_dict().items()} if norm is not None else {}
+                extra = norm.to_tensors("obs/") if norm is not None else {}
                 save_checkpoint(out, f"epoch_{epoch:05d}", student, optimizer, extra,
-                                {"epoch": epoch, "history": history,
+                                {"epoch": epoch, "history": history, "done": epoch == epochs,
                                  "torch_rng": torch.get_rng_state().tolist()}, keep=cfg.keep_checkpoints)
         if writer is not None:
             writer.close()
@@ -225,57 +217,57 @@ def _teacher_policy_config(manifest: dict) -> dict | None:
     return manifest.get("teacher", {}).get("policy_config")
 
 
-class StudentRun:
-    """A distilled student with everything needed to run it: normaliser, context bounds, task."""
-
-    def __init__(self, cfg: DistillConfig, student: StudentPolicy, norm, bounds: ContextBounds, path: Path,
-                 epoch: int, manifest: dict):
-        self.config, self.student, self.norm, self.bounds = cfg, student, norm, bounds
-        self.path, self.epoch, self.manifest = Path(path), epoch, manifest
-
-    @property
-    def task(self) -> str:
-        return self.manifest["task"]
-
-    @property
-    def task_overrides(self) -> dict:
-        return self.manifest.get("task_overrides", {})
+def _manifest_summary(manifest: dict) -> dict:
+    """The dataset manifest without its per-chunk and per-robot lists (task, teacher, dimensions)."""
+    return {k: v for k, v in manifest.items() if k not in ("chunks", "robots")}
 
 
-def load_student(run: str | Path, checkpoint: str | None = None) -> StudentRun:
+def _saved_config(rd: RunDir) -> DistillConfig:
+    raw = rd.require_kind(KIND, "a distillation run")
+    raw.pop("policy_config", None)
+    raw.pop("policy", None)
+    try:
+        return DistillConfig.from_dict(raw)
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{rd.config_path}: invalid distillation config: {e}") from e
+
+
+def student_run(cfg: DistillConfig, student: StudentPolicy, norm: RunningNormalizer | None, bounds: ContextBounds,
+                path: str | Path, epoch: int, manifest: dict) -> Run:
+    """A :class:`Run` of a distilled student; ``manifest``: the data manifest summary (task, teacher)."""
+    return Run(KIND, cfg, student, norm, bounds, manifest["task"], dict(manifest.get("task_overrides", {})),
+               Path(path), epoch, "epoch", {"manifest": manifest})
+
+
+def load_student(run: str | Path, checkpoint: str | None = None) -> Run:
     """A distillation run's student from its last checkpoint (architecture from ``RUN/config.json``)."""
-    from hyperpolicy.envs.normalizer import RunningNormalizer
-    from hyperpolicy.policies import POLICIES
-    from hyperpolicy.rl.checkpoint import CheckpointError
-    from hyperpolicy.utils.config import config_from_dict
-
-    run = Path(run)
-    path = run / "config.json"
-    if not path.exists():
-        raise CheckpointError(f"{path}: not a distillation run (no config.json)")
-    raw = json.loads(path.read_text())
+    rd = RunDir(run)
+    cfg = _saved_config(rd)
+    raw = rd.read_config()
     if "policy_config" not in raw or "policy" not in raw:
-        raise CheckpointError(f"{path}: missing field 'policy' or 'policy_config'")
-    cfg = DistillConfig.load(path)
-    pcfg = config_from_dict(POLICIES[raw["policy"]].config_cls, raw["policy_config"])
-    ckpt = load_checkpoint(run if checkpoint is None else run / "checkpoints" / checkpoint)
+        raise CheckpointError(f"{rd.config_path}: missing field 'policy' or 'policy_config'")
+    if raw["policy"] not in POLICIES:
+        raise CheckpointError(f"{rd.config_path}: field 'policy' names an unknown policy '{raw['policy']}'")
+    try:
+        pcfg = config_from_dict(POLICIES[raw["policy"]].config_cls, raw["policy_config"],
+                                f"{rd.config_path}: policy_config")
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(str(e)) from e
+    ckpt = load_checkpoint(rd.path if checkpoint is None else rd.checkpoint_path(checkpoint))
     if "log_std" not in ckpt["model"]:
         raise CheckpointError(f"{ckpt['path']}: model.safetensors has no 'log_std'")
     student = StudentPolicy(raw["policy"], pcfg, ckpt["model"]["log_std"])
     load_model_weights(student, ckpt["model"], str(ckpt["path"]))
     student.eval()
-    norm = None
-    if "obs/mean" in ckpt["extra"]:
-        norm = RunningNormalizer(tuple(ckpt["extra"]["obs/mean"].shape))
-        norm.load_state_dict({k[4:]: v.numpy() for k, v in ckpt["extra"].items() if k.startswith("obs/")})
-    manifest_path = run / "data_manifest.json"
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else _read_data_manifest(cfg)
-    return StudentRun(cfg, student, norm, ContextBounds.load(run / "context_bounds.json"), run,
-                      int(ckpt["state"]["epoch"]), manifest)
+    norm = RunningNormalizer.from_tensors(ckpt["extra"], "obs/", str(ckpt["path"]))
+    manifest_path = rd.path / DATA_MANIFEST
+    manifest = (read_json(manifest_path) if manifest_path.exists() else _manifest_summary(read_manifest(cfg.data)))
+    return student_run(cfg, student, norm, ContextBounds.load(rd.context_bounds_path), rd.path,
+                       int(ckpt["state"]["epoch"]), manifest)
 
 
-def _read_data_manifest(cfg: DistillConfig) -> dict:
-    from hyperpolicy.distill.dataset import read_manifest
-
-    m = read_manifest(cfg.data)
-    return {k: v for k, v in m.items() if k not in ("chunks", "robots")}
+def read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"{path}: unreadable ({e})") from e

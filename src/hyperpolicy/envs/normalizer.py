@@ -11,11 +11,18 @@ equal those of all masked samples seen so far.
 >>> x = norm.normalize(obs[OBS_PROPRIO], obs[OBS_STATE_MASK])  # (B, L, S), clipped to +-10
 
 ``state_dict()`` returns numpy arrays only (safetensors-ready); ``load_state_dict`` checks shapes.
+``to_tensors(prefix)`` / ``RunningNormalizer.from_tensors(tensors, prefix)`` are how checkpoints store
+and restore one (under ``obs/`` for observations); :func:`normalize_obs` applies one to an observation dict.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
+
+from hyperpolicy.envs.locomotion.keys import OBS_PROPRIO, OBS_STATE_MASK
 
 
 class RunningNormalizer:
@@ -80,6 +87,27 @@ class RunningNormalizer:
             "eps": np.array(self.eps),
         }
 
+    def to_tensors(self, prefix: str) -> dict[str, np.ndarray]:
+        """The state under ``prefix`` (e.g. ``obs/mean``), ready to go into a checkpoint's extra tensors."""
+        return {f"{prefix}{k}": v for k, v in self.state_dict().items()}
+
+    @classmethod
+    def from_tensors(cls, tensors: Mapping[str, Any], prefix: str, source: str = "checkpoint"
+                     ) -> RunningNormalizer | None:
+        """The normaliser stored under ``prefix`` in ``tensors`` (numpy arrays or torch tensors), or None if
+        there is none. A malformed entry raises ``ValueError`` naming ``source``."""
+        state = {k[len(prefix):]: np.asarray(v) for k, v in tensors.items() if k.startswith(prefix)}
+        if not state:
+            return None
+        if "mean" not in state:
+            raise ValueError(f"{source}: normaliser '{prefix}' has no '{prefix}mean'")
+        norm = cls(tuple(state["mean"].shape))
+        try:
+            norm.load_state_dict(state)
+        except ValueError as e:
+            raise ValueError(f"{source}: {e}") from e
+        return norm
+
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         missing = {"mean", "var", "count"} - set(state)
         if missing:
@@ -96,3 +124,10 @@ class RunningNormalizer:
             self.clip = float(state["clip"])
         if "eps" in state:
             self.eps = float(state["eps"])
+
+
+def normalize_obs(obs: dict[str, np.ndarray], norm: RunningNormalizer | None) -> dict[str, np.ndarray]:
+    """``obs`` with its proprioceptive state normalised (float32; padded entries 0); unchanged if no ``norm``."""
+    if norm is None:
+        return obs
+    return {**obs, OBS_PROPRIO: norm.normalize(obs[OBS_PROPRIO], obs[OBS_STATE_MASK]).astype(np.float32)}

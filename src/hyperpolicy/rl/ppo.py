@@ -13,8 +13,8 @@ Shapes: T rollout steps, N envs, L limbs, J joint slots, A = L*J actions, B mini
 
 from __future__ import annotations
 
-import json
 import math
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,23 +26,16 @@ from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
 from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.envs.locomotion.keys import OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.envs.locomotion.tasks import make_config
-from hyperpolicy.envs.normalizer import RunningNormalizer
+from hyperpolicy.envs.normalizer import RunningNormalizer, normalize_obs
 from hyperpolicy.morphology.features import ContextBounds
 from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.policies.base import ActorCritic
-from hyperpolicy.rl.checkpoint import (
-    load_checkpoint,
-    load_model_weights,
-    optimizer_from_tensors,
-    save_checkpoint,
-)
 from hyperpolicy.rl.config import TrainConfig
+from hyperpolicy.rl.evaluate import KIND, evaluate_policy, ppo_run
 from hyperpolicy.rl.losses import approx_kl, compute_gae, normalize_advantages, policy_loss, value_loss
-from hyperpolicy.utils.io import atomic_write_json
-
-
-class TrainingDivergedError(RuntimeError):
-    """A loss or gradient became NaN/Inf; the run stops and its last good checkpoint is kept."""
+from hyperpolicy.runs import RunDir, TrainingDivergedError, load_checkpoint, load_model_weights, save_checkpoint
+from hyperpolicy.runs.checkpoint import optimizer_from_tensors
+from hyperpolicy.utils.tensors import to_torch
 
 
 class ReturnNormalizer:
@@ -82,10 +75,6 @@ def make_env(cfg: TrainConfig, bounds: ContextBounds, num_envs: int | None = Non
                                 context_bounds=bounds, **kw)
 
 
-def to_torch(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in obs.items()}
-
-
 def lr_at(it: int, cfg) -> float:
     """Linear warm-up for ``warmup_iters`` then cosine decay to 0 over the remaining iterations."""
     if it < cfg.warmup_iters:
@@ -101,19 +90,25 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
     """Train ``cfg`` into run directory ``out``; returns it. ``resume`` continues from its last checkpoint."""
     from torch.utils.tensorboard import SummaryWriter
 
-    out = Path(out)
+    rd = RunDir(out)
+    out = rd.path
     p = cfg.ppo
     # ---------------------------------------------------------------------------------- SETUP
     if resume:
-        saved = TrainConfig.load(out / "config.json")  # the architecture comes from the run, never from flags
+        raw = rd.require_kind(KIND, "a PPO training run")
+        raw.pop("policy_config", None)  # derived (preset + overrides + env dims), stored for reference
+        try:
+            saved = TrainConfig.from_dict(raw)  # the architecture comes from the run, never from flags
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{rd.config_path}: invalid run config: {e}") from e
         if saved.to_dict() != cfg.to_dict():
-            log(f"resume: using the config saved in {out / 'config.json'}")
+            log(f"resume: using the config saved in {rd.config_path}")
         cfg, p = saved, saved.ppo
         ckpt = load_checkpoint(out)
-    elif (out / "config.json").exists():
+    elif rd.exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     torch.manual_seed(cfg.seed)
-    bounds = ContextBounds.load(out / "context_bounds.json") if resume else fit_context_bounds(cfg)
+    bounds = ContextBounds.load(rd.context_bounds_path) if resume else fit_context_bounds(cfg)
     env = make_env(cfg, bounds)
     policy: ActorCritic = build_policy(cfg.policy, policy_config_for(cfg, env))
     optimizer = torch.optim.Adam(policy.parameters(), lr=p.lr, eps=p.adam_eps)
@@ -129,8 +124,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
         optimizer_from_tensors(optimizer, ckpt["optimizer"], ckpt["optimizer_groups"])
         st = ckpt["state"]
         start_it, global_step = st["iteration"], st["global_step"]
-        obs_norm.load_state_dict({k[4:]: v.numpy() for k, v in ckpt["extra"].items() if k.startswith("obs/")})
-        ret_norm.stats.load_state_dict({k[4:]: v.numpy() for k, v in ckpt["extra"].items() if k.startswith("ret/")})
+        obs_norm = RunningNormalizer.from_tensors(ckpt["extra"], "obs/", str(ckpt["path"])) or obs_norm
+        ret_norm.stats = RunningNormalizer.from_tensors(ckpt["extra"], "ret/", str(ckpt["path"])) or ret_norm.stats
         ret_norm.ret = ckpt["extra"]["ret_running"].numpy().astype(np.float64)
         ep_len_ema = ckpt["extra"]["ep_len_ema"].numpy().astype(np.float64)
         rng.bit_generator.state = st["numpy_rng"]
@@ -141,17 +136,16 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             env.set_sampling_weights(_balanced_weights(ep_len_ema))
         log(f"resumed {out} at iteration {start_it} ({global_step} steps)")
     else:
-        out.mkdir(parents=True, exist_ok=True)
-        bounds.save(out / "context_bounds.json")
-        atomic_write_json(out / "config.json", {**cfg.to_dict(), "policy_config": policy.config.to_dict()})
-    writer = SummaryWriter(str(out / "tb"), purge_step=global_step if resume else None)
+        rd.write_config(KIND, {**cfg.to_dict(), "policy_config": policy.config.to_dict()})
+        bounds.save(rd.context_bounds_path)
+    writer = SummaryWriter(str(rd.tb_dir), purge_step=global_step if resume else None)
     n_params = sum(x.numel() for x in policy.parameters())
     log(f"{cfg.policy} ({n_params / 1e6:.2f}M params) on {cfg.task}, {env.pool_size} robots, {p.num_envs} envs, "
         f"{p.num_iterations} iterations x {p.batch_size} steps")
     T, N = p.rollout_steps, p.num_envs
     recent_returns: list[float] = []
-    metrics_path = out / "metrics.jsonl"
     end_it = p.num_iterations if max_iterations is None else min(p.num_iterations, start_it + max_iterations)
+    t_train = time.perf_counter()
 
     try:
         for it in range(start_it, end_it):
@@ -168,12 +162,12 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             for _ in range(T):
                 if p.normalize_obs:
                     obs_norm.update(obs[OBS_PROPRIO], obs[OBS_STATE_MASK])
-                o = to_torch(_normalize(obs, obs_norm, p.normalize_obs))
+                o = to_torch(normalize_obs(obs, obs_norm if p.normalize_obs else None))
                 actions, logp, value = policy.act(o, generator=torch_gen)
                 obs, reward, terminated, truncated, info = env.step(actions.numpy())
                 done = info["done"]
                 # V(s_{t+1}): the next state, or the true final observation when the episode ended
-                final = to_torch(_normalize(info["final_obs"], obs_norm, p.normalize_obs))
+                final = to_torch(normalize_obs(info["final_obs"], obs_norm if p.normalize_obs else None))
                 with torch.no_grad():
                     next_value = policy.value(final)
                 scaled = ret_norm(reward, done) if p.normalize_reward else reward
@@ -218,14 +212,14 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
                     if not torch.isfinite(loss):
                         raise TrainingDivergedError(
                             f"iteration {it}: non-finite loss (policy {pg.item()}, value {vf.item()}); "
-                            f"stopping, the last good checkpoint in {out / 'checkpoints'} is kept")
+                            f"stopping, the last good checkpoint in {rd.checkpoints_dir} is kept")
                     optimizer.zero_grad(set_to_none=True)
                     loss.backward()
                     grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), p.max_grad_norm)
                     if not torch.isfinite(grad_norm):
                         raise TrainingDivergedError(
                             f"iteration {it}: non-finite gradient norm; stopping, the last good checkpoint "
-                            f"in {out / 'checkpoints'} is kept")
+                            f"in {rd.checkpoints_dir} is kept")
                     optimizer.step()
                     n_updates += 1
                     for k, val in (("pg", pg), ("vf", vf), ("kl", kl), ("clipfrac", clipfrac), ("entropy", ent)):
@@ -248,7 +242,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
                    "kl_stopped": stopped, "updates": n_updates}
             log(f"it {it + 1:4d}/{p.num_iterations} step {global_step:8d} | {row['steps_per_s']:6.0f} steps/s "
                 f"| kl {mean['kl']:.4f} clip {mean['clipfrac']:.3f}{' (KL stop)' if stopped else ''} "
-                f"| return {mean_ret:8.1f} ({len(episodes)} eps)")
+                f"| return {mean_ret:8.1f} ({len(episodes)} eps) "
+                f"| ETA {_eta(t_train, it + 1 - start_it, end_it - it - 1)}")
             for k in ("steps_per_s", "lr", "mean_return"):
                 writer.add_scalar(f"train/{k}", row[k], global_step)
             for k in ("policy_loss", "value_loss", "kl", "clipfrac", "entropy"):
@@ -258,24 +253,21 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
                 env.set_sampling_weights(_balanced_weights(ep_len_ema))
             # ----------------------------------------------------------------------------- EVAL
             if p.eval_every and (it + 1) % p.eval_every == 0:
-                from hyperpolicy.rl.evaluate import LoadedRun, evaluate_policy
-
                 policy.eval()  # the next rollout sets the mode again
-                current = LoadedRun(cfg, policy, obs_norm if p.normalize_obs else None, bounds, out, it + 1)
+                current = ppo_run(cfg, policy, obs_norm if p.normalize_obs else None, bounds, out, it + 1)
                 ev = evaluate_policy(current, list(cfg.robots), episodes=1, deterministic=True)
                 writer.add_scalar("eval/mean_return", ev["mean_return"], global_step)
                 writer.add_scalar("eval/mean_length", ev["mean_length"], global_step)
                 row.update(eval_mean_return=ev["mean_return"], eval_mean_length=ev["mean_length"])
                 log(f"eval  it {it + 1}: mean return {ev['mean_return']:.1f}, length {ev['mean_length']:.0f}")
-            with open(metrics_path, "a") as f:
-                f.write(json.dumps(row) + "\n")
+            rd.append_metrics(row)
             # ----------------------------------------------------------------------------- SAVE
             if (it + 1) % p.checkpoint_every == 0 or it + 1 == end_it:
                 extra = {"ep_len_ema": ep_len_ema, "ret_running": ret_norm.ret, "torch_rng": torch_gen.get_state()}
-                extra.update({f"obs/{k}": v for k, v in obs_norm.state_dict().items()})
-                extra.update({f"ret/{k}": v for k, v in ret_norm.stats.state_dict().items()})
+                extra.update(obs_norm.to_tensors("obs/"))
+                extra.update(ret_norm.stats.to_tensors("ret/"))
                 save_checkpoint(out, f"iter_{it + 1:06d}", policy, optimizer, extra,
-                                {"iteration": it + 1, "global_step": global_step,
+                                {"iteration": it + 1, "global_step": global_step, "done": it + 1 == p.num_iterations,
                                  "numpy_rng": rng.bit_generator.state, "env": env.get_state()},
                                 keep=p.keep_checkpoints)
     finally:
@@ -284,14 +276,28 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
     return out
 
 
+def train_or_resume(cfg: TrainConfig, out: str | Path, log: Callable[[str], None] = print) -> Path:
+    """Train PPO config ``cfg`` into ``out``: reuse a finished run, resume an unfinished one, restart one that
+    stopped before its first checkpoint."""
+    rd = RunDir(out)
+    if rd.is_complete():
+        log(f"{out}: already trained ({rd.last_state()['iteration']} iterations), reusing it")
+        return out
+    if rd.last_checkpoint() is not None:
+        return train(cfg, out, resume=True, log=log)
+    if rd.exists():  # interrupted before its first checkpoint: start over
+        shutil.rmtree(out)
+    return train(cfg, out, log=log)
+
+
+def _eta(t_start: float, done: int, left: int) -> str:
+    """Remaining time at the mean pace so far, as h:mm:ss."""
+    s = int((time.perf_counter() - t_start) / max(done, 1) * left)
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}"
+
+
 def _balanced_weights(ep_len_ema: np.ndarray) -> np.ndarray:
     """p(robot) proportional to 1 / EMA(episode length); unseen robots get the largest weight."""
     inv = 1.0 / np.maximum(ep_len_ema, 1.0)
     inv = np.where(np.isnan(inv), np.nanmax(inv) if not np.isnan(inv).all() else 1.0, inv)
     return inv / inv.sum()
-
-
-def _normalize(obs: dict[str, np.ndarray], norm: RunningNormalizer, enabled: bool) -> dict[str, np.ndarray]:
-    if not enabled:
-        return obs
-    return {**obs, OBS_PROPRIO: norm.normalize(obs[OBS_PROPRIO], obs[OBS_STATE_MASK]).astype(np.float32)}

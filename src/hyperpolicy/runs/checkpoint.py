@@ -1,15 +1,17 @@
 """Checkpoints: ``config.json`` + ``model.safetensors`` + optimizer/normaliser/RNG state, nothing pickled.
 
-Layout of a run directory::
+Layout of one checkpoint (where it sits in a run directory: :mod:`hyperpolicy.runs.layout`)::
 
-    RUN/config.json                      the run's full config (architecture comes from here on resume)
     RUN/checkpoints/iter_000010/         one checkpoint, built under a temp name and renamed (atomic)
         model.safetensors                policy weights
         optimizer.safetensors            optimizer tensors; param groups in state.json
         extra.safetensors                normaliser statistics and other arrays
-        state.json                       step counters, RNG states, optimizer param groups
+        state.json                       step counters, ``done``, RNG states, optimizer param groups
         manifest.json                    sha256 of every file above
     RUN/checkpoints/last                 text file naming the newest good checkpoint (atomic rename)
+
+``state["done"]`` is True in the checkpoint a trainer writes when the run's whole budget is spent;
+:meth:`RunDir.is_complete` reads it.
 
 A truncated or corrupt file fails the hash check with a :class:`CheckpointError` naming it; a failed
 write never touches the previous checkpoint or the ``last`` pointer.
@@ -26,13 +28,11 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
+from hyperpolicy.runs.errors import CheckpointError
+from hyperpolicy.runs.layout import STATE, RunDir
 from hyperpolicy.utils.io import atomic_dir, atomic_write_json, atomic_write_text, sha256_file
 
-FILES = ("model.safetensors", "optimizer.safetensors", "extra.safetensors", "state.json")
-
-
-class CheckpointError(ValueError):
-    """A missing, truncated or inconsistent checkpoint; the message names the file."""
+FILES = ("model.safetensors", "optimizer.safetensors", "extra.safetensors", STATE)
 
 
 def optimizer_to_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], list[dict]]:
@@ -56,8 +56,9 @@ def save_checkpoint(run_dir: str | os.PathLike, name: str, model: torch.nn.Modul
                     optimizer: torch.optim.Optimizer | None, extra: dict[str, np.ndarray | torch.Tensor],
                     state: dict[str, Any], keep: int = 3) -> Path:
     """Write ``RUN/checkpoints/<name>`` atomically, then point ``last`` at it; prune old ones."""
-    ckpt_root = Path(run_dir) / "checkpoints"
-    final = ckpt_root / name
+    rd = RunDir(run_dir)
+    ckpt_root = rd.checkpoints_dir
+    final = rd.checkpoint_path(name)
     if final.exists():
         raise CheckpointError(f"{final}: checkpoint already exists")
     for k, v in model.state_dict().items():
@@ -72,9 +73,9 @@ def save_checkpoint(run_dir: str | os.PathLike, name: str, model: torch.nn.Modul
         save_file({k: v.contiguous() for k, v in opt_tensors.items()}, str(tmp / "optimizer.safetensors"))
         save_file({k: torch.as_tensor(np.asarray(v)).contiguous() if not torch.is_tensor(v) else v.contiguous()
                    for k, v in extra.items()}, str(tmp / "extra.safetensors"))
-        (tmp / "state.json").write_text(json.dumps({**state, "optimizer_param_groups": groups}))
+        (tmp / STATE).write_text(json.dumps({**state, "optimizer_param_groups": groups}))
         atomic_write_json(tmp / "manifest.json", {f: sha256_file(tmp / f) for f in FILES})
-    atomic_write_text(ckpt_root / "last", name + "\n")
+    atomic_write_text(rd.last_pointer, name + "\n")
     existing = sorted(p for p in ckpt_root.iterdir() if p.is_dir() and not p.name.startswith("."))
     for old in existing[:-keep] if keep > 0 else []:
         if old.name != name:
@@ -89,13 +90,10 @@ def resolve(run_or_ckpt: str | os.PathLike) -> Path:
     p = Path(run_or_ckpt)
     if (p / "manifest.json").exists() or (p / "model.safetensors").exists():
         return p
-    last = p / "checkpoints" / "last"
-    if not last.exists():
-        raise CheckpointError(f"{p}: no checkpoint found (missing {last})")
-    name = last.read_text().strip()
-    ckpt = p / "checkpoints" / name
-    if not ckpt.is_dir():
-        raise CheckpointError(f"{last}: points at '{name}', which does not exist")
+    rd = RunDir(p)
+    ckpt = rd.last_checkpoint()
+    if ckpt is None:
+        raise CheckpointError(f"{p}: no checkpoint found (missing {rd.last_pointer})")
     return ckpt
 
 
@@ -117,7 +115,7 @@ def load_checkpoint(run_or_ckpt: str | os.PathLike) -> dict[str, Any]:
         model = load_file(str(ckpt / "model.safetensors"))
         optimizer = load_file(str(ckpt / "optimizer.safetensors"))
         extra = load_file(str(ckpt / "extra.safetensors"))
-        state = json.loads((ckpt / "state.json").read_text())
+        state = json.loads((ckpt / STATE).read_text())
     except Exception as e:  # safetensors raises its own error type
         raise CheckpointError(f"{ckpt}: cannot read checkpoint: {e}") from e
     return {"model": model, "optimizer": optimizer, "optimizer_groups": state.pop("optimizer_param_groups", []),

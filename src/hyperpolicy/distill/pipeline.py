@@ -1,0 +1,278 @@
+"""The HyperDistill pipeline, written once: training robots -> PD robots -> teacher data -> distillation
+-> export -> evaluation.
+
+Every step is a function of its inputs and an output path, and every step reuses finished work and
+resumes unfinished work:
+
+- robot sets are written once and then read back (a changed generator is caught by the morphology hash);
+- teacher data resumes chunk by chunk (:func:`hyperpolicy.distill.collect.collect`);
+- distillation reuses a finished run (:meth:`RunDir.is_complete`), resumes from its last checkpoint, and
+  restarts a run that stopped before its first checkpoint; a run with other settings is an error;
+- specialists are exported once per robot.
+
+``hyperpolicy quickstart`` and ``hyperpolicy bench hyperdistill`` are reports over these steps:
+:func:`run_pipeline` chains them for one teacher and one student.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hyperpolicy.distill.collect import collect
+from hyperpolicy.distill.config import DistillConfig
+from hyperpolicy.distill.dataset import read_manifest
+from hyperpolicy.distill.evaluate import evaluate_student
+from hyperpolicy.distill.export import export
+from hyperpolicy.distill.pd import PDConfig, make_pd_robots
+from hyperpolicy.distill.train import KIND, distill, load_student
+from hyperpolicy.morphology.design import (
+    check_disjoint,
+    generate_robots,
+    load_robot_set,
+    morphology_hash,
+    write_robot_set,
+)
+from hyperpolicy.rl.evaluate import evaluate_policy
+from hyperpolicy.runs import CheckpointError, Run, RunDir, run_episodes, zero_action
+
+Log = Callable[[str], None]
+
+
+class PipelineError(ValueError):
+    """A pipeline step cannot reuse or continue what it finds on disk; the message names the path."""
+
+
+# ---------------------------------------------------------------------------------------- ROBOTS
+def robot_files(robot_set: str | Path) -> list[str]:
+    """The XML files of a robot set, sorted."""
+    return sorted(str(f) for f in (Path(robot_set) / "xml").glob("*.xml"))
+
+
+def generated_set(out: str | Path, n: int, seed: int, prefix: str) -> list[str]:
+    """``n`` generated robots (seed, prefix) in robot set ``out``: written once, then read back and checked."""
+    out = Path(out)
+    robots = generate_robots(n, seed=seed, prefix=prefix)
+    if not out.exists():
+        write_robot_set(out, robots, seed=seed)
+    else:
+        have = {m.name: morphology_hash(m) for m in load_robot_set(out)}
+        want = {m.name: morphology_hash(m) for m in robots}
+        if have != want:
+            raise PipelineError(f"{out}: holds other robots than {n} generated robots of seed {seed} (prefix "
+                                f"'{prefix}'); remove it or choose another work folder")
+    return robot_files(out)
+
+
+def train_test_sets(root: str | Path, n_train: int, n_test: int) -> dict[str, list[str]]:
+    """The generated training robots (seed 0) and held-out robots of unseen topology (seed 1), checked disjoint.
+    These are the robots of ``bench modumorph``, hence of the shipped teacher."""
+    root = Path(root)
+    sets = {"train": generated_set(root / "train", n_train, 0, "train"),
+            "test": generated_set(root / "test", n_test, 1, "test")}
+    check_disjoint(root / "train", root / "test")
+    return sets
+
+
+def check_teacher_robots(teacher_dir: str | Path, robots: Sequence[str]) -> dict | None:
+    """The teacher's ``training_summary.json`` (None if it has none), after checking that ``robots`` are the
+    robots it was trained on (morphology hashes); a mismatch raises :class:`PipelineError`."""
+    path = Path(teacher_dir) / "training_summary.json"
+    if not path.exists():
+        return None
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise PipelineError(f"{path}: unreadable training summary ({e})") from e
+    expected = summary.get("robots", {})
+    from hyperpolicy.envs.locomotion.env import load_robot
+
+    have = {Path(f).stem: morphology_hash(load_robot(f)) for f in robots}
+    if expected and have != expected:
+        diff = sorted(k for k in set(have) | set(expected) if have.get(k) != expected.get(k))
+        raise PipelineError(f"{path}: the robots {diff[:5]} differ from the ones the teacher was trained on "
+                            "(robot generator changed?)")
+    return summary
+
+
+def pd_set(out: str | Path, train_set: str | Path, variants_per_robot: int, seed: int = 0) -> list[str]:
+    """PD robots: the training robots + ``variants_per_robot`` 1-3-mutation variants of each (written once)."""
+    out = Path(out)
+    if not out.exists():
+        cfg = PDConfig(variants_per_robot=variants_per_robot, seed=seed)
+        robots, log = make_pd_robots(load_robot_set(train_set), cfg)
+        write_robot_set(out, robots, seed=seed, provenance={"source": str(train_set), "config": asdict(cfg),
+                                                            "mutants": log})
+    return robot_files(out)
+
+
+# ------------------------------------------------------------------------------------------ DATA
+def teacher_data(teacher: Run, robots: Sequence[str], transitions_per_robot: int, out: str | Path, seed: int = 0,
+                 progress: bool = False, log: Log = print) -> Path:
+    """Teacher transitions of every robot in dataset ``out``; a finished dataset is reused, a partial one resumed
+    (a dataset of other robots or another size is an error naming its manifest)."""
+    out = Path(out)
+    manifest = out / "manifest.json"
+    if manifest.exists() and len(read_manifest(out)["chunks"]) == len(robots):
+        log(f"[pipeline] {out}: reusing the finished dataset")
+        return out
+    return collect(teacher, list(robots), transitions_per_robot, out, resume=manifest.exists(), progress=progress,
+                   robots_per_batch=16, seed=seed, log=log)
+
+
+# -------------------------------------------------------------------------------------- DISTILL
+def distil(cfg: DistillConfig, out: str | Path, log: Log = print) -> Path:
+    """Distil ``cfg`` into run ``out``: reuse it when finished, resume it from its last checkpoint, start over
+    when it stopped before its first checkpoint. A run there with other settings raises :class:`PipelineError`."""
+    rd = RunDir(out)
+    if rd.exists():
+        saved = rd.require_kind(KIND, "a distillation run")
+        saved = {k: v for k, v in saved.items() if k not in ("policy", "policy_config")}
+        want = json.loads(json.dumps(cfg.to_dict()))  # tuples -> lists, as stored
+        diff = sorted(k for k in set(saved) | set(want) if saved.get(k) != want.get(k))
+        if diff:
+            raise PipelineError(f"{rd.config_path}: this run was made with other settings ({', '.join(diff)}); "
+                                "remove it or choose another work folder")
+        if rd.is_complete():
+            log(f"[pipeline] {rd.path}: reusing the finished run ({rd.last_state()['epoch']} epochs)")
+            return rd.path
+        if rd.last_checkpoint() is not None:
+            return distill(cfg, rd.path, resume=True, log=log)
+        shutil.rmtree(rd.path)  # interrupted before its first checkpoint
+    return distill(cfg, rd.path, log=log)
+
+
+# --------------------------------------------------------------------------------------- EXPORT
+def export_specialists(run: Run, robots: Sequence[str], out: str | Path, fmt: str = "npz") -> dict[str, dict]:
+    """One specialist per robot in ``out/<robot>.<fmt>`` (one hypernetwork call each). Returns {robot: meta}."""
+    metas = {}
+    for f in robots:
+        _, meta = export(run, f, Path(out) / f"{Path(f).stem}.{fmt}", fmt)
+        metas[Path(f).stem] = meta
+    return metas
+
+
+# ------------------------------------------------------------------------------------- EVALUATE
+def returns(teacher: Run, students: dict[str, Run], sets: dict[str, Sequence[str]], episodes: int,
+            ) -> dict[str, dict[str, dict[str, Any]]]:
+    """Deterministic returns of the teacher, every student (HyperDistill as deployed: its specialists in numpy)
+    and the no-torque reference on every robot set: {"teacher" | student | "zero_action": {set: result}}."""
+    out: dict[str, dict[str, dict[str, Any]]] = {"teacher": {}, "zero_action": {}}
+    for name, files in sets.items():
+        out["teacher"][name] = evaluate_policy(teacher, list(files), episodes=episodes, deterministic=True)
+        out["zero_action"][name] = run_episodes(zero_action, list(files), teacher.task, teacher.task_overrides,
+                                                episodes)
+    for student, run in students.items():
+        out[student] = {name: evaluate_student(run, list(files), episodes=episodes) for name, files in sets.items()}
+    return out
+
+
+# ------------------------------------------------------------------------------------- PIPELINE
+@dataclass(frozen=True)
+class PipelineConfig:
+    """One teacher, one student: the settings of :func:`run_pipeline` (``quickstart`` uses the defaults)."""
+
+    work: str
+    """Folder that holds every step's output (robots/, data/, student/, specialists/)."""
+    teacher: str
+    """The teacher: a PPO run trained on the generated training robots (seed 0)."""
+    train_robots: int = 12
+    """Generated training robots (seed 0): the teacher's."""
+    test_robots: int = 6
+    """Generated held-out robots (seed 1, topologies disjoint from the training robots)."""
+    variants_per_robot: int = 4
+    """PD robots: mutants per training robot (the originals are kept)."""
+    transitions_per_robot: int = 1000
+    """Teacher transitions collected per PD robot."""
+    student: str = "hyperdistill"
+    """The student to distil (a name of ``hyperpolicy.distill.students``)."""
+    epochs: int = 10
+    """Distillation epochs over the dataset."""
+    batch_size: int = 2048
+    """Distillation batch size."""
+    seed: int = 0
+    """Seed of the PD mutations, the data collection and the distillation."""
+    eval_episodes: int = 3
+    """Deterministic evaluation episodes per robot."""
+    student_overrides: dict[str, Any] = field(default_factory=dict)
+    """Student policy-config fields to change."""
+
+
+@dataclass
+class PipelineResult:
+    """Where every step put its output, and the evaluation."""
+
+    sets: dict[str, list[str]]
+    """Robot files per set: ``train``, ``test``, ``pd``."""
+    teacher: Run
+    """The loaded teacher."""
+    teacher_summary: dict | None
+    """The teacher's ``training_summary.json`` (packed runs), if any."""
+    data: Path
+    """The teacher dataset."""
+    student: Run
+    """The loaded, distilled student."""
+    specialists: dict[str, dict]
+    """Export metadata per held-out robot (files in ``<work>/specialists``)."""
+    returns: dict[str, dict[str, dict[str, Any]]]
+    """:func:`returns` of teacher, student and zero action on the training and held-out robots."""
+    times_s: dict[str, float] = field(default_factory=dict)
+    """Wall time per step."""
+
+
+def run_pipeline(cfg: PipelineConfig, log: Log = print, stage: Callable[[str], None] | None = None) -> PipelineResult:
+    """training robots -> PD robots -> teacher data -> distillation -> export -> evaluation, each step reusing or
+    resuming what ``cfg.work`` already holds. ``stage(text)`` is called as each step starts (for reports)."""
+    import time
+
+    from hyperpolicy.rl.evaluate import load_run
+
+    work = Path(cfg.work)
+    times: dict[str, float] = {}
+    stage = stage or (lambda text: log(f"[pipeline] {text}"))
+
+    def step(name: str, text: str):
+        stage(text)
+        times[name] = -time.perf_counter()
+
+    def done(name: str) -> None:
+        times[name] += time.perf_counter()
+
+    step("robots", f"robots: the teacher's {cfg.train_robots} training robots and {cfg.test_robots} held-out robots "
+                   "of unseen topology")
+    sets = train_test_sets(work / "robots", cfg.train_robots, cfg.test_robots)
+    summary = check_teacher_robots(cfg.teacher, sets["train"])
+    done("robots")
+
+    step("teacher", f"teacher: {cfg.teacher}")
+    try:
+        teacher = load_run(cfg.teacher)
+    except CheckpointError as e:
+        raise PipelineError(f"teacher: {e}") from e
+    done("teacher")
+
+    step("collect", f"PD robots ({cfg.variants_per_robot} mutants per training robot) and teacher data")
+    sets["pd"] = pd_set(work / "robots" / "pd", work / "robots" / "train", cfg.variants_per_robot, cfg.seed)
+    data = teacher_data(teacher, sets["pd"], cfg.transitions_per_robot, work / "data", seed=cfg.seed, log=log)
+    done("collect")
+
+    step("distill", f"distil a {cfg.student} student (KL to the teacher)")
+    dcfg = DistillConfig(data=str(data), student=cfg.student, epochs=cfg.epochs, batch_size=cfg.batch_size,
+                         seed=cfg.seed, checkpoint_every=cfg.epochs, student_overrides=dict(cfg.student_overrides))
+    student = load_student(distil(dcfg, work / "student", log=log))
+    done("distill")
+
+    step("export", "export one specialist per held-out robot (one hypernetwork call each)")
+    specialists = export_specialists(student, sets["test"], work / "specialists") if cfg.student == "hyperdistill" \
+        else {}
+    done("export")
+
+    step("evaluate", f"evaluate in simulation: teacher, student and zero action, {cfg.eval_episodes} episodes "
+                     "per robot")
+    res = returns(teacher, {"student": student}, {"train": sets["train"], "test": sets["test"]}, cfg.eval_episodes)
+    done("evaluate")
+    return PipelineResult(sets, teacher, summary, data, student, specialists, res, times)
