@@ -16,15 +16,33 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import time
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from hyperpolicy.distill import pipeline
+from hyperpolicy.distill.config import DistillConfig
+from hyperpolicy.distill.cost import robot_obs, student_row, teacher_row, transformer_analytic_flops
+from hyperpolicy.distill.dataset import merge_datasets
+from hyperpolicy.distill.evaluate import evaluate_student, imitation_kl
+from hyperpolicy.distill.students import LABELS
+from hyperpolicy.distill.train import load_student
+from hyperpolicy.envs.locomotion.env import load_robot
+from hyperpolicy.policies import build_policy, make_policy_config
+from hyperpolicy.rl.config import PPOConfig, TrainConfig
+from hyperpolicy.rl.evaluate import evaluate_policy, load_run
+from hyperpolicy.rl.ppo import train_or_resume
+from hyperpolicy.runs import RunDir, run_episodes, zero_action
+from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
+from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
 # the teacher settings of `bench modumorph` (its defaults), for teachers trained here when missing
 MODUMORPH_SETTINGS = argparse.Namespace(preset="cpu", episode_length=1000, epochs=4)
+# as thesis Table 7.1 prints it (ModuMorph teacher, FLOPs per control step)
+THESIS_TEACHER_MFLOPS = "39.9"
 MAIN_STUDENTS = ("hyperdistill", "modumorph", "tf_compressed", "modumorph_compressed", "multi_robot_mlp")
 
 
@@ -49,80 +67,34 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _robot_sets(args) -> dict[str, list[str]]:
-    from hyperpolicy.bench.modumorph import _robot_sets as modumorph_sets
-
-    sets = modumorph_sets(Path(args.modumorph_work), 12, 12)
-    return {"train": sets["train"], "test": sets["test"]}
-
-
 def _teacher(args, sets) -> Path:
-    from hyperpolicy.bench.modumorph import _train
+    from hyperpolicy.bench.modumorph import train_method
 
     run = Path(args.teacher) if args.teacher else Path(args.modumorph_work) / "runs" / "metamorph_star_s0"
-    if not (run / "checkpoints" / "last").exists():
-        _train("metamorph_star", {}, sets["train"], 0, 147_456, MODUMORPH_SETTINGS, run)
+    if not RunDir(run).is_complete():
+        train_method("metamorph_star", {}, sets["train"], 0, 147_456, MODUMORPH_SETTINGS, run)
     return run
 
 
 def _sr_teachers(args, sets, n: int = 3) -> list[tuple[str, Path]]:
-    from hyperpolicy.bench.modumorph import _train
+    from hyperpolicy.bench.modumorph import train_method
 
     out = []
     for robot in sets["train"][:n]:
         run = Path(args.modumorph_work) / "runs" / f"sr_mlp_{Path(robot).stem}_s0"
-        if not (run / "checkpoints" / "last").exists():
-            _train("mlp", {}, [robot], 0, 12_288, MODUMORPH_SETTINGS, run)
+        if not RunDir(run).is_complete():
+            train_method("mlp", {}, [robot], 0, 12_288, MODUMORPH_SETTINGS, run)
         out.append((robot, run))
     return out
 
 
-def _pd_set(work: Path, train_dir: Path, variants: int) -> list[str]:
-    from hyperpolicy.distill.pd import PDConfig, make_pd_robots
-    from hyperpolicy.morphology.design import load_robot_set, write_robot_set
-
-    d = work / "robots" / f"pd_{variants + 1}x"
-    if not d.exists():
-        robots, log = make_pd_robots(load_robot_set(train_dir), PDConfig(variants_per_robot=variants))
-        write_robot_set(d, robots, provenance={"command": "bench hyperdistill", "variants_per_robot": variants,
-                                               "mutants": log})
-    return sorted(str(f) for f in (d / "xml").glob("*.xml"))
-
-
-def _collect(teacher, robots: list[str], per_robot: int, out: Path, seed: int = 0) -> Path:
-    from hyperpolicy.distill.collect import collect
-
-    manifest = out / "manifest.json"
-    done = manifest.exists() and len(json.loads(manifest.read_text())["chunks"]) == len(robots)
-    if not done:
-        collect(teacher, robots, per_robot, out, resume=(out / "manifest.json").exists(), progress=False,
-                robots_per_batch=16, seed=seed)
-    return out
-
-
 def _distill(data: Path, student: str, seed: int, samples: int, batch: int, out: Path, overrides=None) -> Path:
-    from hyperpolicy.distill.config import DistillConfig
-    from hyperpolicy.distill.train import distill
-
     cfg = DistillConfig(data=str(data), student=student, seed=seed, total_samples=samples, batch_size=batch,
                         student_overrides=overrides or {}, checkpoint_every=1000)
-    if (out / "checkpoints" / "last").exists():
-        state = json.loads((out / "checkpoints" / (out / "checkpoints" / "last").read_text().strip()
-                            / "state.json").read_text())
-        print(f"[bench] {out}: reusing its final checkpoint ({state['epoch']} epochs)")
-        return out
-    if (out / "config.json").exists():  # interrupted before its first checkpoint: start over
-        import shutil
-
-        shutil.rmtree(out)
-    distill(cfg, out)
-    return out
+    return pipeline.distil(cfg, out)
 
 
 def _eval_student(run_dir: Path, sets: dict, episodes: int, which=("train", "test")) -> dict:
-    from hyperpolicy.distill.evaluate import evaluate_student
-    from hyperpolicy.distill.train import load_student
-
     run = load_student(run_dir)
     return {k: evaluate_student(run, sets[k], episodes=episodes) for k in which}
 
@@ -132,29 +104,12 @@ def _ms(values) -> list[float]:
 
 
 def run(args) -> int:
-    import torch
-
-    # everything this benchmark runs, imported now: editing the package during a long run cannot mix versions
-    import hyperpolicy.distill.collect
-    import hyperpolicy.distill.evaluate
-    import hyperpolicy.distill.export
-    import hyperpolicy.distill.pd
-    import hyperpolicy.distill.train
-    import hyperpolicy.rl.ppo  # noqa: F401
-    from hyperpolicy.distill.cost import robot_obs, student_row, teacher_row
-    from hyperpolicy.distill.dataset import merge_datasets
-    from hyperpolicy.distill.evaluate import imitation_kl
-    from hyperpolicy.distill.students import LABELS
-    from hyperpolicy.distill.train import load_student
-    from hyperpolicy.policies import build_policy, make_policy_config
-    from hyperpolicy.rl.evaluate import evaluate_policy, load_run
-    from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
-
     t_start = time.perf_counter()
     work, docs = Path(args.work), Path(args.docs)
     students = [s.strip() for s in args.students.split(",") if s.strip()]
-    sets = _robot_sets(args)
-    train_dir = Path(sets["train"][0]).parent.parent
+    machine = start_machine_record()
+    sets = pipeline.train_test_sets(Path(args.modumorph_work) / "robots", 12, 12)  # bench modumorph's robots
+    train_dir = Path(args.modumorph_work) / "robots" / "train"
     teacher_dir = _teacher(args, sets)
     teacher = load_run(teacher_dir)
     timings: dict[str, float] = {}
@@ -171,20 +126,18 @@ def run(args) -> int:
 
     # ---- PD robots and data (equal total transitions) ----------------------------------------
     t0 = time.perf_counter()
-    pd = {mult: _pd_set(work, train_dir, mult - 1) for mult in ((1, 5, 10) if not args.no_ablations else (10,))}
+    pd = {mult: pipeline.pd_set(work / "robots" / f"pd_{mult}x", train_dir, mult - 1)
+          for mult in ((1, 5, 10) if not args.no_ablations else (10,))}
     data = {}
     for mult, robots in pd.items():
         per_robot = args.transitions // len(robots)
-        data[mult] = _collect(teacher, robots, per_robot, work / "data" / f"pd_{mult}x")
+        data[mult] = pipeline.teacher_data(teacher, robots, per_robot, work / "data" / f"pd_{mult}x")
     # teacher rollouts for measuring imitation: training robots (another seed) and held-out robots
-    imitation_data = {"train": _collect(teacher, sets["train"], 1000, work / "data" / "eval_train", seed=1),
-                      "test": _collect(teacher, sets["test"], 1000, work / "data" / "eval_heldout", seed=1)}
+    imitation_data = {"train": pipeline.teacher_data(teacher, sets["train"], 1000, work / "data" / "eval_train", 1),
+                      "test": pipeline.teacher_data(teacher, sets["test"], 1000, work / "data" / "eval_heldout", 1)}
     lap("collect", t0)
-    from hyperpolicy.rl.evaluate import run_episodes
-
-    zero = {k: run_episodes(lambda obs, assign: np.zeros_like(obs["action_mask"], dtype=np.float32), sets[k],
-                            "flat", teacher.config.task_overrides, args.eval_episodes)["mean_return"]
-            for k in ("train", "test")}
+    zero = {k: run_episodes(zero_action, sets[k], teacher.task, teacher.task_overrides,
+                            args.eval_episodes)["mean_return"] for k in ("train", "test")}
 
     # ---- main students --------------------------------------------------------------------------
     results: dict = {"teacher": {k: v["mean_return"] for k, v in teacher_ret.items()}, "students": {},
@@ -209,9 +162,6 @@ def run(args) -> int:
 
     # ---- HN-RL: the HyperDistill student trained with PPO directly ------------------------------
     if not args.no_hnrl:
-        from hyperpolicy.rl.config import PPOConfig, TrainConfig
-        from hyperpolicy.rl.ppo import train
-
         results["students"]["hn_rl"] = {}
         for seed in range(args.seeds):
             t0 = time.perf_counter()
@@ -221,9 +171,7 @@ def run(args) -> int:
                               policy_overrides={"context_norm": True},
                               ppo=PPOConfig(total_steps=args.hnrl_steps, num_envs=16, rollout_steps=128, epochs=4,
                                             minibatch_size=512, target_kl=0.05, checkpoint_every=20))
-            if not (out / "checkpoints" / "last").exists() or len((out / "metrics.jsonl").read_text().splitlines()) \
-                    < cfg.ppo.num_iterations:
-                train(cfg, out, resume=(out / "config.json").exists())
+            train_or_resume(cfg, out)
             lap(f"hn_rl_s{seed}", t0)
             r = load_run(out)
             results["students"]["hn_rl"][seed] = {
@@ -252,12 +200,12 @@ def run(args) -> int:
         sr = _sr_teachers(args, sets)
         sr_robots = [r for r, _ in sr]
         per_robot = args.transitions // 10 // len(sr)
-        parts = [_collect(load_run(run), [robot], per_robot, work / "data" / f"sr_{Path(robot).stem}")
+        parts = [pipeline.teacher_data(load_run(run), [robot], per_robot, work / "data" / f"sr_{Path(robot).stem}")
                  for robot, run in sr]
         merged = work / "data" / "sr_merged"
         if not (merged / "manifest.json").exists():
             merge_datasets(parts, merged)
-        universal = _collect(teacher, sr_robots, per_robot, work / "data" / "universal_sr_robots")
+        universal = pipeline.teacher_data(teacher, sr_robots, per_robot, work / "data" / "universal_sr_robots")
         sub = {"train": sr_robots, "test": sets["test"]}
         for name, d in (("teacher_sr_mlps", merged), ("teacher_universal", universal)):
             rd = _distill(d, "hyperdistill", 0, args.ablation_samples // 2, args.batch_size,
@@ -276,14 +224,10 @@ def run(args) -> int:
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        from hyperpolicy.envs.locomotion.env import load_robot
-
         cost_robot = max(sets["test"], key=lambda f: load_robot(f).num_limbs)  # the largest held-out robot
-        obs = robot_obs(cost_robot, "flat", teacher.config.task_overrides, teacher.bounds)
+        obs = robot_obs(cost_robot, teacher.task, teacher.task_overrides, teacher.bounds)
         thesis = build_policy("modumorph", make_policy_config("modumorph", "thesis"))
         thesis.eval()
-        from hyperpolicy.distill.cost import transformer_analytic_flops
-
         thesis_no_cache = transformer_analytic_flops(thesis.config, fa=False)  # attention recomputed per step
         cost = {"teacher_thesis": teacher_row("ModuMorph teacher, thesis size (untrained)", thesis, obs),
                 "teacher": teacher_row("MetaMorph* teacher (cpu preset)", teacher.policy, obs, teacher.normalize)}
@@ -315,13 +259,15 @@ def run(args) -> int:
         if "hyperdistill" in summary:
             for k in ("train", "test"):
                 targets[f"return_ratio_{k}"] = summary["hyperdistill"][k][0] / results["teacher"][k]
+    end_machine_record(machine)
     payload = {
         "command": "hyperpolicy bench hyperdistill " + " ".join(
             f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items()
             if k not in ("func", "command", "bench") and v not in (False, None)),
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": f"{platform.processor() or platform.machine()}, 2-core CPU, no GPU",
-        "settings": {"task": "flat", "teacher": str(teacher_dir), "teacher_policy": teacher.config.policy,
+        "machine": machine,
+        "settings": {"task": teacher.task, "teacher": str(teacher_dir), "teacher_policy": teacher.config.policy,
+                     "teacher_steps": int(RunDir(teacher_dir).last_state()["global_step"]),
                      "train_robots": len(sets["train"]), "test_robots": len(sets["test"]),
                      "pd_robots": {f"{m}x": len(r) for m, r in pd.items()}, "transitions": args.transitions,
                      "samples": args.samples, "ablation_samples": args.ablation_samples,
@@ -344,8 +290,6 @@ def run(args) -> int:
 
 
 def _label(s: str) -> str:
-    from hyperpolicy.distill.students import LABELS
-
     return {**LABELS, "hn_rl": "HN-RL (PPO)"}.get(s, s)
 
 
@@ -414,7 +358,8 @@ def _markdown(p: dict, students: list[str]) -> str:
     hd = c.get("hyperdistill")
     lines = [
         "# HyperDistill: teacher vs generated specialists (flat terrain)", "",
-        f"Produced by `{p['command']}` on {p['date']} ({p['machine']}); total {p['total_minutes']:.0f} min.", "",
+        f"Produced by `{p['command']}` on {p['date']}; total {p['total_minutes']:.0f} min.", "",
+        f"Machine: {machine_markdown(p['machine'])}.", "",
         f"Teacher: `{s['teacher']}` ({s['teacher_policy']}, `cpu` preset, trained by `hyperpolicy bench modumorph`). "
         f"{s['train_robots']} training robots, {s['test_robots']} held-out robots of unseen topology. PD robots = "
         f"training robots + 1-3-mutation variants ({', '.join(f'{k}: {v}' for k, v in s['pd_robots'].items())}); "
@@ -443,7 +388,7 @@ def _markdown(p: dict, students: list[str]) -> str:
                   "ModuMorph's fixed attention depends on morphology only, so its q/k projections and attention "
                   "scores are counted as generation; recomputed every step (the thesis' count) the thesis-size "
                   f"teacher costs {p['thesis_teacher_flops_attention_per_step'] / 1e6:.2f}M FLOPs "
-                  "(thesis Table 7.1: 39.86M).",
+                  f"(thesis Table 7.1: {THESIS_TEACHER_MFLOPS} MFLOPs).",
                   "", "## Targets", "",
                   "| target | measured | met |", "| --- | ---: | :---: |",
                   f"| FLOPs thesis-size teacher / specialist >= 60x | {t['flops_ratio_thesis_teacher']:.0f}x "
@@ -474,13 +419,15 @@ def _markdown(p: dict, students: list[str]) -> str:
     z = p.get("zero_action")
     if z:
         lines.append(f"| zero action (no policy) | {_fmt(z['train'])} | {_fmt(z['test'])} | | |")
-        lines += ["", "**Reading these returns:** the reward is the torso's forward velocity, and a robot that "
-                  "applies no torque at all already collects the 'zero action' return above by slumping from "
-                  "its spawn pose. The teacher (147k PPO steps; the thesis trains 100M) has not learned to walk "
-                  "beyond that, so return ratios against it say little about distillation quality. The direct "
-                  "measure is the imitation KL: KL(teacher || student) over valid actuators on fresh teacher "
-                  "rollouts (1,000 transitions per robot, another seed) of the training robots and of the "
-                  "held-out robots, whose morphologies no student saw."]
+        gain = {k: p["teacher"][k] / z[k] if z[k] > 0 else float("nan") for k in ("train", "test")}
+        lines += ["", f"**Reading these returns:** the reward is the torso's forward velocity, and a robot that "
+                  "applies no torque already collects the 'zero action' return by slumping from its spawn pose. "
+                  f"The teacher returns {gain['train']:.2f}x the zero-action return on the training robots and "
+                  f"{gain['test']:.2f}x on the held-out robots, after {s['teacher_steps']:,} PPO steps. Return "
+                  "ratios between student and teacher measure distillation only as far as the teacher's return "
+                  "exceeds the zero-action return; the direct measure is the imitation KL: KL(teacher || student) "
+                  "over valid actuators on fresh teacher rollouts (1,000 transitions per robot, another seed) of "
+                  "the training robots and of the held-out robots, whose morphologies no student saw."]
     a = p["ablations"]
     if a:
         lines += ["", "## Ablations (HyperDistill, seed 0, "

@@ -48,18 +48,10 @@ def register(sub) -> None:
 
 
 def _robot_sets(work: Path, n_train: int, n_test: int) -> dict[str, list[str]]:
-    from hyperpolicy.morphology.design import check_disjoint, generate_robots, make_variants, write_robot_set
+    from hyperpolicy.distill.pipeline import train_test_sets
+    from hyperpolicy.morphology.design import load_robot_set, make_variants, write_robot_set
 
-    sets = {}
-    specs = {"train": (n_train, 0, "train"), "test": (n_test, 1, "test")}
-    for name, (n, seed, prefix) in specs.items():
-        d = work / "robots" / name
-        if not d.exists():
-            write_robot_set(d, generate_robots(n, seed=seed, prefix=prefix), seed=seed)
-        sets[name] = sorted(str(f) for f in (d / "xml").glob("*.xml"))
-    check_disjoint(work / "robots" / "train", work / "robots" / "test")
-    from hyperpolicy.morphology.design import load_robot_set
-
+    sets = train_test_sets(work / "robots", n_train, n_test)
     train = load_robot_set(work / "robots" / "train")
     for param in VARIANT_PARAMS:
         d = work / "robots" / f"variants_{param}"
@@ -71,7 +63,9 @@ def _robot_sets(work: Path, n_train: int, n_test: int) -> dict[str, list[str]]:
     return sets
 
 
-def _train(policy: str, overrides: dict, robots: list[str], seed: int, steps: int, args, out: Path) -> Path:
+def train_method(policy: str, overrides: dict, robots: list[str], seed: int, steps: int, args,
+                 out: Path) -> Path:
+    """Train (or reuse, or resume) one method's PPO run with this benchmark's settings."""
     from hyperpolicy.rl.config import PPOConfig, TrainConfig
     from hyperpolicy.rl.ppo import train_or_resume
 
@@ -113,7 +107,7 @@ def run(args) -> int:
         results["methods"][method] = {"seeds": {}}
         for seed in range(args.seeds):
             t0 = time.perf_counter()
-            run_dir = _train(policy, overrides, sets["train"], seed, args.steps, args,
+            run_dir = train_method(policy, overrides, sets["train"], seed, args.steps, args,
                              work / "runs" / f"{method}_s{seed}")
             t1 = time.perf_counter()
             ev = _evaluate(run_dir, sets, eval_sets)
@@ -127,7 +121,7 @@ def run(args) -> int:
     for robot in sets["train"][: args.sr_robots]:
         name = Path(robot).stem
         for seed in range(args.seeds):
-            run_dir = _train("mlp", {}, [robot], seed, sr_steps, args, work / "runs" / f"sr_mlp_{name}_s{seed}")
+            run_dir = train_method("mlp", {}, [robot], seed, sr_steps, args, work / "runs" / f"sr_mlp_{name}_s{seed}")
             from hyperpolicy.rl.evaluate import evaluate_policy, load_run
 
             ev = evaluate_policy(load_run(run_dir), [robot], episodes=1, deterministic=True)

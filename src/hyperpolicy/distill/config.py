@@ -64,6 +64,7 @@ class DistillConfig:
             d = json.loads(Path(path).read_text())
             d.pop("policy_config", None)
             d.pop("policy", None)
+            d.pop("kind", None)  # which trainer wrote the run (hyperpolicy.runs.layout)
             return cls.from_dict(d)
         except (OSError, json.JSONDecodeError, TypeError, ValueError) as e:
             raise ValueError(f"{path}: invalid distillation config: {e}") from e

@@ -132,6 +132,7 @@ class TrainConfig:
         try:
             d = json.loads(Path(path).read_text())
             d.pop("policy_config", None)  # derived (preset + overrides + env dims), stored for reference
+            d.pop("kind", None)  # which trainer wrote the run (hyperpolicy.runs.layout)
             return cls.from_dict(d)
         except (OSError, json.JSONDecodeError, TypeError, ValueError) as e:
             raise ValueError(f"{path}: invalid run config: {e}") from e

@@ -1,0 +1,131 @@
+"""The HyperDistill pipeline and the commands that report over it (quickstart, bench hyperdistill, bench
+modumorph), with tiny settings: each produces its outputs from what it ran, reuses finished work, resumes
+unfinished work, and refuses work made with other settings."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hyperpolicy.cli import main
+from hyperpolicy.distill import pipeline
+from hyperpolicy.distill.config import DistillConfig
+from hyperpolicy.runs import RunDir
+
+from .conftest import TINY_HD
+
+TEACHER = Path(pipeline.__file__).resolve().parent.parent / "assets" / "teacher_flat_metamorph_star"
+
+
+def test_distil_reuses_resumes_and_refuses_other_settings(data_dir, tmp_path):
+    cfg = DistillConfig(data=str(data_dir), student="hyperdistill", epochs=2, batch_size=32,
+                        student_overrides=dict(TINY_HD), checkpoint_every=1)
+    out = tmp_path / "s"
+    logs: list[str] = []
+    # an unfinished run (1 of 2 epochs) is resumed, not restarted
+    from hyperpolicy.distill.train import distill
+
+    distill(cfg, out, log=lambda s: None, max_epochs=1)
+    rd = RunDir(out)
+    assert rd.last_state()["epoch"] == 1 and not rd.is_complete()
+    pipeline.distil(cfg, out, log=logs.append)
+    assert rd.is_complete() and rd.last_state()["epoch"] == 2
+    assert [r["epoch"] for r in rd.read_metrics()] == [1, 2]  # one row per epoch: resumed, not redone
+    # a finished run is reused as it is
+    before = rd.last_checkpoint()
+    pipeline.distil(cfg, out, log=logs.append)
+    assert rd.last_checkpoint() == before and any("reusing the finished run" in s for s in logs)
+    # other settings in the same place: an error naming the config and the field
+    other = DistillConfig(**{**cfg.__dict__, "epochs": 3})
+    with pytest.raises(pipeline.PipelineError, match=r"config\.json.*epochs"):
+        pipeline.distil(other, out, log=logs.append)
+
+
+def test_distil_restarts_a_run_without_checkpoint(data_dir, tmp_path):
+    cfg = DistillConfig(data=str(data_dir), student="hyperdistill", epochs=1, batch_size=32,
+                        student_overrides=dict(TINY_HD))
+    out = tmp_path / "s"
+    RunDir(out).write_config("distill", {**cfg.to_dict(), "policy": "hyperdistill", "policy_config": {}})
+    pipeline.distil(cfg, out, log=lambda s: None)
+    assert RunDir(out).is_complete()
+
+
+def test_generated_set_refuses_other_robots(tmp_path):
+    files = pipeline.generated_set(tmp_path / "r", 2, seed=0, prefix="train")
+    assert [Path(f).stem for f in files] == ["train-0-0000", "train-0-0001"]
+    assert pipeline.generated_set(tmp_path / "r", 2, seed=0, prefix="train") == files  # reused
+    with pytest.raises(pipeline.PipelineError, match="holds other robots"):
+        pipeline.generated_set(tmp_path / "r", 2, seed=5, prefix="train")
+
+
+def test_check_teacher_robots_catches_a_changed_generator(tmp_path):
+    files = pipeline.generated_set(tmp_path / "r", 12, seed=0, prefix="train")
+    assert pipeline.check_teacher_robots(TEACHER, files)["policy"] == "metamorph_star"
+    others = pipeline.generated_set(tmp_path / "o", 12, seed=3, prefix="train")
+    with pytest.raises(pipeline.PipelineError, match="differ from the ones the teacher was trained on"):
+        pipeline.check_teacher_robots(TEACHER, others)
+
+
+def test_quickstart_tiny_reports_what_it_ran_and_resumes(tmp_path, capsys):
+    out = tmp_path / "qs"
+    args = ["quickstart", "--out", str(out), "--test-robots", "2", "--variants-per-robot", "1",
+            "--transitions-per-robot", "64", "--epochs", "1"]
+    assert main(args) == 0
+    res = json.loads((out / "results.json").read_text())
+    specialists = sorted(p.stem for p in (out / "specialists").glob("*.npz"))
+    assert specialists == ["test-1-0000", "test-1-0001"]
+    for who in ("teacher", "specialist", "zero_action"):
+        assert all(np.isfinite(res["returns"][who][k]) for k in ("train", "test"))
+    # the report's reading is computed from these numbers, and the machine is read from the machine
+    report = (out / "report.md").read_text()
+    t, z = res["returns"]["teacher"]["train"], res["returns"]["zero_action"]["train"]
+    assert f"the teacher returns {t:.1f} and a robot applying no torque {z:.1f} ({t / z:.2f}x)" in report
+    assert res["machine"]["logical_cores"] >= 1 and "loadavg_end" in res["machine"]
+    assert res["specialist_cost"]["flops"] < res["teacher_cost"]["flops_counter"]
+    # --resume reuses the finished data and student
+    capsys.readouterr()
+    assert main([*args, "--resume"]) == 0
+    log = capsys.readouterr().out
+    assert "reusing the finished dataset" in log and "reusing the finished run" in log
+
+
+def test_bench_hyperdistill_tiny(tmp_path):
+    docs = tmp_path / "docs"
+    js = tmp_path / "hd.json"
+    assert main(["bench", "hyperdistill", "--json", str(js), "--work", str(tmp_path / "w"), "--docs", str(docs),
+                 "--modumorph-work", str(tmp_path / "mm"), "--teacher", str(TEACHER), "--transitions", "2400",
+                 "--samples", "4096", "--batch-size", "1024", "--seeds", "1", "--students", "hyperdistill",
+                 "--eval-episodes", "1", "--no-ablations", "--no-hnrl"]) == 0
+    p = json.loads(js.read_text())
+    assert set(p["summary"]) == {"hyperdistill"}
+    hd, teacher = p["cost"]["hyperdistill"], p["cost"]["teacher_thesis"]
+    assert p["targets"]["flops_ratio_thesis_teacher"] == pytest.approx(teacher["flops_counter"] / hd["flops_counter"])
+    md = (docs / "hyperdistill.md").read_text()
+    assert "thesis Table 7.1: 39.9 MFLOPs" in md
+    ratio = p["teacher"]["train"] / p["zero_action"]["train"]
+    assert f"The teacher returns {ratio:.2f}x the zero-action return on the training robots" in md
+    assert re.search(r"Machine: .*logical cores", md)
+    for png in ("hyperdistill_returns.png", "hyperdistill_cost.png"):
+        assert (docs / png).stat().st_size > 1000
+
+
+def test_bench_modumorph_tiny(tmp_path):
+    js = tmp_path / "mm.json"
+    argv = ["bench", "modumorph", "--json", str(js), "--work", str(tmp_path / "w"), "--docs", str(tmp_path / "d"),
+            "--methods", "metamorph_star", "--seeds", "1", "--steps", "2048", "--train-robots", "2",
+            "--test-robots", "2", "--sr-robots", "1", "--episode-length", "40", "--epochs", "1"]
+    assert main(argv) == 0
+    p = json.loads(js.read_text())
+    run = RunDir(tmp_path / "w" / "runs" / "metamorph_star_s0")
+    assert run.is_complete()
+    assert np.isfinite(p["results"]["methods"]["metamorph_star"]["seeds"]["0"]["train"]["mean_return"])
+    assert p["summary"]["metamorph_star"]["train"][0] == pytest.approx(
+        p["results"]["methods"]["metamorph_star"]["seeds"]["0"]["train"]["mean_return"])
+    # a second call reuses the finished runs instead of training again
+    before = run.last_checkpoint()
+    assert main(argv) == 0
+    assert run.last_checkpoint() == before and len(run.read_metrics()) == 1
