@@ -142,7 +142,7 @@ def _batch(run: Run, obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
     return run.batch({k: v[None] for k, v in obs.items()})
 
 
-def _mp4_writer_available() -> bool:
+def mp4_writer_available() -> bool:
     try:
         import imageio_ffmpeg  # noqa: F401
     except ImportError:
@@ -170,7 +170,7 @@ def write_animation(frames: np.ndarray, out: str | Path, fps: float = 25.0) -> P
         with atomic_path(out, suffix=".gif") as tmp:
             iio.imwrite(tmp, frames, extension=".gif", duration=1000.0 / fps, loop=0)
     elif suffix == ".mp4":
-        if not _mp4_writer_available():
+        if not mp4_writer_available():
             raise RolloutError(f"{out}: writing MP4 needs the imageio-ffmpeg package "
                                "(pip install imageio-ffmpeg); or write a .gif")
         import imageio_ffmpeg

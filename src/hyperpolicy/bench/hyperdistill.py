@@ -21,23 +21,6 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
-import torch
-
-from hyperpolicy.distill import pipeline
-from hyperpolicy.distill.config import DistillConfig
-from hyperpolicy.distill.cost import robot_obs, student_row, teacher_row, transformer_analytic_flops
-from hyperpolicy.distill.dataset import merge_datasets
-from hyperpolicy.distill.evaluate import evaluate_student, imitation_kl
-from hyperpolicy.distill.students import LABELS
-from hyperpolicy.distill.train import load_student
-from hyperpolicy.envs.locomotion.env import load_robot
-from hyperpolicy.policies import build_policy, make_policy_config
-from hyperpolicy.rl.config import PPOConfig, TrainConfig
-from hyperpolicy.rl.evaluate import evaluate_policy, load_run
-from hyperpolicy.rl.ppo import train_or_resume
-from hyperpolicy.runs import RunDir, run_episodes, zero_action
-from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
-from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
 # the teacher settings of `bench modumorph` (its defaults), for teachers trained here when missing
 MODUMORPH_SETTINGS = argparse.Namespace(preset="cpu", episode_length=1000, epochs=4)
@@ -69,6 +52,7 @@ def register(sub) -> None:
 
 def _teacher(args, sets) -> Path:
     from hyperpolicy.bench.modumorph import train_method
+    from hyperpolicy.runs import RunDir
 
     run = Path(args.teacher) if args.teacher else Path(args.modumorph_work) / "runs" / "metamorph_star_s0"
     if not RunDir(run).is_complete():
@@ -78,6 +62,7 @@ def _teacher(args, sets) -> Path:
 
 def _sr_teachers(args, sets, n: int = 3) -> list[tuple[str, Path]]:
     from hyperpolicy.bench.modumorph import train_method
+    from hyperpolicy.runs import RunDir
 
     out = []
     for robot in sets["train"][:n]:
@@ -89,12 +74,18 @@ def _sr_teachers(args, sets, n: int = 3) -> list[tuple[str, Path]]:
 
 
 def _distill(data: Path, student: str, seed: int, samples: int, batch: int, out: Path, overrides=None) -> Path:
+    from hyperpolicy.distill import pipeline
+    from hyperpolicy.distill.config import DistillConfig
+
     cfg = DistillConfig(data=str(data), student=student, seed=seed, total_samples=samples, batch_size=batch,
                         student_overrides=overrides or {}, checkpoint_every=1000)
     return pipeline.distil(cfg, out)
 
 
 def _eval_student(run_dir: Path, sets: dict, episodes: int, which=("train", "test")) -> dict:
+    from hyperpolicy.distill.evaluate import evaluate_student
+    from hyperpolicy.distill.train import load_student
+
     run = load_student(run_dir)
     return {k: evaluate_student(run, sets[k], episodes=episodes) for k in which}
 
@@ -104,6 +95,25 @@ def _ms(values) -> list[float]:
 
 
 def run(args) -> int:
+    # everything this benchmark runs, imported at its start (not at module level: the CLI imports this module
+    # to register the subcommand, and `hyperpolicy --help` should not load torch)
+    import torch
+
+    from hyperpolicy.distill import pipeline
+    from hyperpolicy.distill.cost import robot_obs, student_row, teacher_row, transformer_analytic_flops
+    from hyperpolicy.distill.dataset import merge_datasets
+    from hyperpolicy.distill.evaluate import imitation_kl
+    from hyperpolicy.distill.students import LABELS
+    from hyperpolicy.distill.train import load_student
+    from hyperpolicy.envs.locomotion.env import load_robot
+    from hyperpolicy.policies import build_policy, make_policy_config
+    from hyperpolicy.rl.config import PPOConfig, TrainConfig
+    from hyperpolicy.rl.evaluate import evaluate_policy, load_run
+    from hyperpolicy.rl.ppo import train_or_resume
+    from hyperpolicy.runs import RunDir, run_episodes, zero_action
+    from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
+    from hyperpolicy.utils.machine import end_machine_record, start_machine_record
+
     t_start = time.perf_counter()
     work, docs = Path(args.work), Path(args.docs)
     students = [s.strip() for s in args.students.split(",") if s.strip()]
@@ -290,6 +300,8 @@ def run(args) -> int:
 
 
 def _label(s: str) -> str:
+    from hyperpolicy.distill.students import LABELS
+
     return {**LABELS, "hn_rl": "HN-RL (PPO)"}.get(s, s)
 
 
@@ -354,6 +366,8 @@ def _fmt(v, d: int = 1) -> str:
 
 
 def _markdown(p: dict, students: list[str]) -> str:
+    from hyperpolicy.utils.machine import machine_markdown
+
     s, c, t = p["settings"], p["cost"], p["targets"]
     hd = c.get("hyperdistill")
     lines = [

@@ -95,9 +95,9 @@ def render_rollout_cmd(args) -> int:
     if suffix not in (".gif", ".mp4"):
         raise CLIError(f"--out {args.out}: expected a .gif or .mp4 file name")
     if suffix == ".mp4":
-        from hyperpolicy.analysis.rollout import _mp4_writer_available
+        from hyperpolicy.analysis.rollout import mp4_writer_available
 
-        if not _mp4_writer_available():  # fail before the rollout, not after it
+        if not mp4_writer_available():  # fail before the rollout, not after it
             raise CLIError(f"--out {args.out}: writing MP4 needs the imageio-ffmpeg package "
                            "(pip install imageio-ffmpeg); or write a .gif")
     _check_run(args.run)

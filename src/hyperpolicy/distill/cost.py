@@ -17,6 +17,7 @@ import torch
 
 from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_PROPRIO
 from hyperpolicy.nn.flops import count_params, measured_flops, transformer_flops
+from hyperpolicy.utils.tensors import to_torch
 
 
 def median_us(fn, n: int = 300, warmup: int = 20) -> float:
@@ -129,7 +130,7 @@ def torch_policy_row(name: str, policy: torch.nn.Module, obs: dict[str, torch.Te
 def teacher_row(name: str, policy, obs_np: dict[str, np.ndarray], normalize=None) -> dict[str, Any]:
     """Cost of a PPO teacher's actor (``policy`` an ActorCritic) at batch 1."""
     o = normalize(obs_np) if normalize else obs_np
-    return torch_policy_row(name, policy, {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()})
+    return torch_policy_row(name, policy, to_torch(o))
 
 
 @torch.no_grad()
@@ -179,4 +180,4 @@ def student_row(name: str, run, robot: str | Path) -> dict[str, Any]:
     cfg = run.policy.config
     table = robot_table([load_robot(robot)], run.bounds, cfg.max_limbs, cfg.max_joints, [robot])
     o = student_inputs(robot_obs(robot, run.task, run.task_overrides, None), run.obs_norm, table, np.zeros(1, int))
-    return torch_policy_row(name, run.policy, {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in o.items()})
+    return torch_policy_row(name, run.policy, to_torch(o))

@@ -184,9 +184,7 @@ def load_teacher_normalizer(root: str | os.PathLike):
     if not path.exists():
         return None
     try:
-        state = load_file(str(path))
-        norm = RunningNormalizer(tuple(state["mean"].shape))
-        norm.load_state_dict(state)
+        norm = RunningNormalizer.from_tensors(load_file(str(path)), "", str(path))
     except Exception as e:
         raise DistillDataError(f"{path}: unreadable teacher normaliser ({e})") from e
     return norm

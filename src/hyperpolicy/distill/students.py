@@ -31,6 +31,7 @@ from hyperpolicy.envs.locomotion.keys import (
     OBS_PROPRIO,
     OBS_STATE_MASK,
 )
+from hyperpolicy.envs.normalizer import normalize_obs
 from hyperpolicy.morphology.features import ContextBounds, check_padding, limb_context, masks
 from hyperpolicy.morphology.tree import Morphology, MorphologyError
 from hyperpolicy.policies import build_policy, make_policy_config
@@ -110,9 +111,7 @@ class RobotTable:
 def student_inputs(obs: dict[str, np.ndarray], norm, table: RobotTable, assign: np.ndarray) -> dict[str, np.ndarray]:
     """A student's inputs from an environment observation batch: the teacher-normalised state and the
     student's context and limb tree of robot ``assign[k]`` in env slot k (masks come from the env)."""
-    o = dict(obs)
-    if norm is not None:
-        o[OBS_PROPRIO] = norm.normalize(obs[OBS_PROPRIO], obs[OBS_STATE_MASK]).astype(np.float32)
+    o = normalize_obs(obs, norm)
     o[OBS_CONTEXT] = table.context[assign]
     o[OBS_PARENT] = table.parent[assign]
     return o
