@@ -109,3 +109,13 @@ def test_gl_renderer_reports_a_missing_backend_instead_of_failing(monkeypatch):
     gl = machine_module.gl_renderer()
     assert gl["renderer"] is None and gl["unavailable"] == "no offscreen OpenGL backend"
     assert "no rendering (no offscreen OpenGL backend)" in machine_markdown({**machine_info(), "gl": gl})
+
+
+def test_start_and_end_record_bracket_the_work(monkeypatch):
+    from hyperpolicy.utils.machine import end_machine_record, start_machine_record
+
+    readings = iter([(0.5, 0.0, 0.0), (1.5, 0.0, 0.0)])
+    monkeypatch.setattr(os, "getloadavg", lambda: next(readings))
+    info = start_machine_record()
+    assert info["loadavg_start"] == [0.5, 0.0, 0.0] and "loadavg_end" not in info
+    assert end_machine_record(info) is info and info["loadavg_end"] == [1.5, 0.0, 0.0]

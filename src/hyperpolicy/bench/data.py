@@ -15,14 +15,14 @@ from __future__ import annotations
 
 import datetime
 import json
-import os
-import platform
 import shlex
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
 
 def register(subparsers) -> None:
@@ -42,33 +42,6 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def machine() -> dict[str, Any]:
-    cpu = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import torch
-
-    from hyperpolicy.utils.gl import RenderUnavailable, ensure_gl_backend
-
-    try:
-        backend = ensure_gl_backend()
-    except RenderUnavailable:
-        backend = "none"
-    return {
-        "cpu": cpu,
-        "cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "mujoco_gl": backend,
-        "platform": platform.platform(),
-    }
-
-
 def bench_collection(tasks: str, episodes: int, size: int, seed: int, workdir: Path) -> dict[str, Any]:
     from hyperpolicy.data.collect import CollectConfig, collect_metaworld
 
@@ -85,11 +58,13 @@ def bench_collection(tasks: str, episodes: int, size: int, seed: int, workdir: P
         "episodes_per_min": report["episodes_per_min"],
         "frames_per_s": report["frames_per_s"],
         "dataset_mb": size_mb,
-        "dir": str(out),
+        "dir": f"(temporary) {out.name}",
     }
 
 
-def bench_loader(root: Path, batch_size: int, chunk_size: int, samples: int, seed: int) -> dict[str, Any]:
+def bench_loader(root: Path, batch_size: int, chunk_size: int, samples: int, seed: int,
+                 label: str | None = None) -> dict[str, Any]:
+    """Loader throughput on the dataset at ``root``; ``label`` names it in the report (default: ``root``)."""
     import torch
 
     from hyperpolicy.data.dataset import DemoDataset, TaskBalancedSampler, make_loader
@@ -114,7 +89,7 @@ def bench_loader(root: Path, batch_size: int, chunk_size: int, samples: int, see
     ds.preload()
     preload_s = time.perf_counter() - t0
     return {
-        "dataset": str(root),
+        "dataset": label or str(root),
         "frames": len(ds),
         "batch_size": batch_size,
         "chunk_size": chunk_size,
@@ -161,10 +136,11 @@ def run(args) -> int:
     else:
         command = f"hyperpolicy bench data --json {args.json}"
     sizes = [int(s) for s in str(args.sizes).split(",") if s.strip()]
+    machine = start_machine_record(renderer=True)  # with the GL renderer the collection's rendering gets
     results: dict[str, Any] = {
         "command": command,
         "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "machine": machine(),
+        "machine": machine,
         "collection": [],
     }
     with tempfile.TemporaryDirectory(prefix="hp_bench_data_") as tmp:
@@ -175,8 +151,10 @@ def run(args) -> int:
                 bench_collection(args.collect_tasks, args.collect_episodes, size, args.seed, work)
             )
         root = args.dataset or work / f"collect_{sizes[0]}"
-        print(f"loader on {root} ...", flush=True)
-        results["loader"] = bench_loader(root, args.batch_size, args.chunk_size, args.loader_samples, args.seed)
+        label = str(args.dataset) if args.dataset else f"(temporary) collect_{sizes[0]}"
+        print(f"loader on {label} ...", flush=True)
+        results["loader"] = bench_loader(root, args.batch_size, args.chunk_size, args.loader_samples, args.seed,
+                                         label=label)
     print(f"expert success on MT10 ({args.success_episodes} episodes per task) ...", flush=True)
     results["expert_success"] = bench_expert_success(args.success_episodes, args.seed)
     if args.dataset is not None:
@@ -191,6 +169,7 @@ def run(args) -> int:
             "tasks": len(meta.tasks),
             "expert_success_during_collection": expert_success_rates(meta.collection, meta.episodes),
         }
+    end_machine_record(machine)
     atomic_write_json(args.json, results)
     print(json.dumps({k: v for k, v in results.items() if k != "machine"}, indent=1)[:3000])
     if args.docs is not None:
@@ -215,9 +194,8 @@ def write_docs(results: dict[str, Any], docs: Path) -> None:
         "",
         f"Produced by `{cmd}` on {results['date']}.",
         "",
-        f"Machine: {m['cpu']}, {m['cores']} cores available, Python {m['python']}, torch {m['torch']}, "
-        f"MUJOCO_GL={m['mujoco_gl']} (software rendering on llvmpipe, no GPU). Other jobs may have shared "
-        "the CPUs, so treat throughput figures as lower bounds.",
+        f"Machine: {machine_markdown(m)}. Other jobs may have shared the CPUs (see the load average), so treat "
+        "throughput figures as lower bounds.",
         "",
         "## Collection throughput (scripted experts, images, PNG + parquet writing)",
         "",

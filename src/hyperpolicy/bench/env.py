@@ -3,8 +3,10 @@
 In one run, per task: the batched env's env-steps/s for each mode (in-process and W worker
 processes; random actions, auto-reset included), and the raw ``mj_step(m, d, nstep=frame_skip)``
 rate on the same robots' compiled scenes (same terrain, one process, no observation, no reset
-logic) -- i.e. raw mj_step/s divided by the frame skip. ``ratio`` = env-steps/s of the fastest mode
-/ raw steps/s. Compare numbers only within one run: the machine is shared.
+logic) -- i.e. raw mj_step/s divided by the frame skip. ``ratio`` = env-steps/s of a mode / raw steps/s;
+the headline ratio is the default mode's (2 worker processes from 8 envs on a machine with 2 or more
+cores) next to the in-process one. The report records the machine, load average at start and end
+included: compare numbers only within one run when the machine is shared.
 
     hyperpolicy bench env --task flat,variable_terrain --robots ../shared/unimal/train/xml \\
         --num-envs 16 --seconds 20 --json docs/results/env_throughput.json \\
@@ -17,29 +19,25 @@ import argparse
 import datetime
 import glob
 import os
-import platform
 import shlex
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
+from hyperpolicy.utils.io import atomic_path, atomic_write_json, atomic_write_text
+from hyperpolicy.utils.machine import machine_markdown, recorded_machine
 
-
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+NOTES_HEADING = "## Notes"
 
 
 def _mode_name(workers: int) -> str:
     return "in_process" if workers == 0 else f"workers_{workers}"
+
+
+def _mode_words(workers: int) -> str:
+    return "in one process" if workers == 0 else f"with {workers} worker process{'es' if workers > 1 else ''}"
 
 
 def measure_env(
@@ -112,6 +110,7 @@ def measure_raw(robots: list[str], task: str, num_envs: int, seconds: float, see
     return {
         "raw_steps_per_s": steps * len(pairs) / dt,
         "mj_step_per_s": steps * len(pairs) * fs / dt,
+        "frame_skip": fs,
         "robot_index": info["robot_index"].tolist(),
     }
 
@@ -123,51 +122,57 @@ def run_bench(args: argparse.Namespace) -> dict:
     if not robots:
         raise FileNotFoundError(f"{args.robots}: no *.xml robots found")
     workers = [int(w) for w in str(args.workers).split(",")]
+    # what BatchedLocomotionEnv(num_workers=None) picks for this many envs on this machine
+    default_workers = min(default_num_workers(args.num_envs), args.num_envs)
     results = {}
-    for task in args.task.split(","):
-        print(f"[bench env] {task}: raw mj_step on {args.num_envs} robots for {args.seconds:g} s", flush=True)
-        raw = measure_raw(robots, task, args.num_envs, args.seconds)
-        modes = {}
-        for w in workers:
-            print(f"[bench env] {task}: batched env, {_mode_name(w)}, {args.seconds:g} s", flush=True)
-            r = measure_env(robots, task, args.num_envs, w, args.seconds)
-            r["ratio"] = r["env_steps_per_s"] / raw["raw_steps_per_s"]
-            modes[_mode_name(w)] = r
-            print(
-                f"[bench env] {task}: {_mode_name(w)} {r['env_steps_per_s']:.0f} env-steps/s "
-                f"(raw {raw['raw_steps_per_s']:.0f}/s, ratio {r['ratio']:.2f})",
-                flush=True,
-            )
-        best = max(modes, key=lambda k: modes[k]["env_steps_per_s"])
-        results[task] = {
-            "env_steps_per_s": modes[best]["env_steps_per_s"],
-            "raw_steps_per_s": raw["raw_steps_per_s"],
-            "ratio": modes[best]["ratio"],
-            "best_mode": best,
-            "modes": modes,
-            "raw": raw,
-        }
-    first = next(iter(results.values()))
+    with recorded_machine() as machine:
+        for task in args.task.split(","):
+            print(f"[bench env] {task}: raw mj_step on {args.num_envs} robots for {args.seconds:g} s", flush=True)
+            raw = measure_raw(robots, task, args.num_envs, args.seconds)
+            modes = {}
+            for w in workers:
+                print(f"[bench env] {task}: batched env, {_mode_name(w)}, {args.seconds:g} s", flush=True)
+                r = measure_env(robots, task, args.num_envs, w, args.seconds)
+                r["ratio"] = r["env_steps_per_s"] / raw["raw_steps_per_s"]
+                modes[_mode_name(w)] = r
+                print(
+                    f"[bench env] {task}: {_mode_name(w)} {r['env_steps_per_s']:.0f} env-steps/s "
+                    f"(raw {raw['raw_steps_per_s']:.0f}/s, ratio {r['ratio']:.2f})",
+                    flush=True,
+                )
+            best = max(modes, key=lambda k: modes[k]["env_steps_per_s"])
+            results[task] = {
+                "best_mode": best,
+                "modes": modes,
+                "raw": raw,
+                "raw_steps_per_s": raw["raw_steps_per_s"],
+            }
+    default_mode = _mode_name(default_workers)
+    first_task = next(iter(results))
+    first = results[first_task]
+    headline_mode = default_mode if default_mode in first["modes"] else first["best_mode"]
+    headline_workers = first["modes"][headline_mode]["workers"]
+    in_process = first["modes"].get("in_process")
     return {
-        # headline numbers: the first task (flat in the documented run)
-        "env_steps_per_s": first["env_steps_per_s"],
-        "raw_steps_per_s": first["raw_steps_per_s"],
-        "ratio": first["ratio"],
+        # headline: the first task (flat in the documented run), the default mode against one-process physics
+        "headline": {
+            "task": first_task,
+            "mode": headline_mode,
+            "compares": f"batched env {_mode_words(headline_workers)} / raw mj_step in one process",
+            "env_steps_per_s": first["modes"][headline_mode]["env_steps_per_s"],
+            "raw_steps_per_s": first["raw_steps_per_s"],
+            "ratio": first["modes"][headline_mode]["ratio"],
+            "in_process_ratio": None if in_process is None else in_process["ratio"],
+        },
         "tasks": results,
         "num_envs": args.num_envs,
         "seconds": args.seconds,
         "robots": args.robots,
         "num_robots": len(robots),
-        "default_mode": _mode_name(default_num_workers(args.num_envs)),
-        "frame_skip": 4,
-        "machine": {
-            "cpus": os.cpu_count(),
-            "cpu": _cpu_name(),
-            "platform": platform.platform(),
-            "python": platform.python_version(),
-            "loadavg_at_end": os.getloadavg(),
-        },
-        "mujoco": __import__("mujoco").__version__,
+        "default_workers": default_workers,
+        "default_mode": default_mode,
+        "frame_skip": first["raw"]["frame_skip"],
+        "machine": machine,
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "command": "hyperpolicy " + " ".join(shlex.quote(a) for a in sys.argv[1:])
         if os.path.basename(sys.argv[0]) in ("hyperpolicy", "__main__.py")
@@ -175,31 +180,46 @@ def run_bench(args: argparse.Namespace) -> dict:
     }
 
 
-def write_markdown(res: dict, path: str, machine_label: str = "2-core CPU") -> None:
+def write_markdown(res: dict, path: str) -> None:
+    h = res["headline"]
+    in_proc = "not measured" if h["in_process_ratio"] is None else f"{h['in_process_ratio']:.2f}"
+    fs = res["frame_skip"]
     lines = [
         "# Locomotion env throughput",
         "",
         f"Command: `{res['command']}`  ",
-        f"Machine: {machine_label} ({res['machine']['cpu']}, "
-        f"{res['machine']['cpus']} cores, shared), MuJoCo {res['mujoco']}, date {res['date']}.  ",
+        f"Date: {res['date']}.  ",
+        f"Machine: {machine_markdown(res['machine'])}.  ",
         f"{res['num_envs']} envs over {res['num_robots']} robots from `{res['robots']}`, "
-        f"{res['seconds']:g} s per measurement, random actions, auto-reset included.",
+        f"{res['seconds']:g} s per measurement, random actions, auto-reset included. Default mode for "
+        f"{res['num_envs']} envs on this machine: `{res['default_mode']}`.",
         "",
-        "`raw` = `mj_step(m, d, nstep=4)` control steps/s on the same robots and terrains in one process "
+        f"`raw` = `mj_step(m, d, nstep={fs})` control steps/s on the same robots and terrains in one process "
         "(no observation, reward or reset logic); ratio = env / raw.",
+        "",
+        f"| headline ({h['task']}, {res['num_envs']} envs) | ratio | in-process env / raw, same run |",
+        "| --- | ---: | ---: |",
+        f"| {h['compares']} | {h['ratio']:.2f} | {in_proc} |",
         "",
         "| task | mode | env steps/s | raw steps/s | ratio |",
         "| --- | --- | ---: | ---: | ---: |",
     ]
     for task, r in res["tasks"].items():
         for mode, m in r["modes"].items():
-            mark = " (fastest)" if mode == r["best_mode"] else ""
+            flags = (("default", mode == res["default_mode"]), ("fastest", mode == r["best_mode"]))
+            marks = [word for word, on in flags if on]
+            mark = f" ({', '.join(marks)})" if marks else ""
             lines.append(
                 f"| {task} | {mode}{mark} | {m['env_steps_per_s']:,.0f} | {r['raw_steps_per_s']:,.0f} | "
                 f"{m['ratio']:.2f} |"
             )
     lines.append("")
-    atomic_write_text(path, "\n".join(lines))
+    text = "\n".join(lines)
+    # keep a hand-written "## Notes" section of an earlier report: only the measured part is rewritten
+    old = Path(path).read_text() if os.path.isfile(path) else ""
+    if NOTES_HEADING in old:
+        text += "\n" + old[old.index(NOTES_HEADING) :]
+    atomic_write_text(path, text)
 
 
 def write_plot(res: dict, path: str) -> None:
@@ -221,10 +241,15 @@ def write_plot(res: dict, path: str) -> None:
         ax.bar_label(bars, fmt="%.0f", fontsize=7)
     ax.set_xticks(np.arange(len(tasks)), tasks)
     ax.set_ylabel("control steps / s")
-    ax.set_title(f"Locomotion env throughput, {res['num_envs']} envs, 2-core CPU ({res['date']})", fontsize=9)
+    m = res["machine"]
+    ax.set_title(
+        f"Locomotion env throughput, {res['num_envs']} envs, {m['cpu']}, {m['usable_cores']} cores ({res['date']})",
+        fontsize=9,
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
 
 

@@ -12,12 +12,13 @@ steps) fit one hour on a 2-core CPU; the report states that gap next to every nu
 from __future__ import annotations
 
 import json
-import platform
 import time
 from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+
+from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
 METHODS = {
     "metamorph_star": ("metamorph_star", {}),
@@ -106,6 +107,7 @@ def run(args) -> int:
     from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
 
     t_start = time.perf_counter()
+    machine = start_machine_record()
     work, docs = Path(args.work), Path(args.docs)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
@@ -156,7 +158,7 @@ def run(args) -> int:
         "command": "hyperpolicy bench modumorph " + " ".join(
             f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("func", "command", "bench")),
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
-        "machine": f"{platform.processor() or platform.machine()}, 2-core CPU, no GPU",
+        "machine": end_machine_record(machine),
         "settings": {"task": "flat", "preset": args.preset, "steps_per_run": args.steps, "seeds": args.seeds,
                      "train_robots": len(sets["train"]), "test_robots": len(sets["test"]),
                      "variants": {p: len(sets[f"variants_{p}"]) for p in VARIANT_PARAMS},
@@ -181,7 +183,8 @@ def _markdown(p: dict, methods: list[str]) -> str:
     fmt = lambda ms: f"{ms[0]:.1f} ± {ms[1]:.1f}" if ms else "–"  # noqa: E731
     lines = [
         "# ModuMorph vs MetaMorph* (flat terrain)", "",
-        f"Produced by `{p['command']}` on {p['date']} ({p['machine']}); total {p['total_minutes']:.0f} min.", "",
+        f"Produced by `{p['command']}` on {p['date']}; total {p['total_minutes']:.0f} min.", "",
+        f"Machine: {machine_markdown(p['machine'])}.", "",
         f"{s['train_robots']} generated training robots (seed 0), {s['test_robots']} held-out robots of different "
         f"topology (seed 1, checked disjoint), {s['variants']['joint_range']} joint-range (kinematics) and "
         f"{s['variants']['gear']} gear (dynamics) variants of the training robots. {s['steps_per_run']:,} env steps "

@@ -10,6 +10,8 @@ an offscreen MuJoCo context actually gets. Nothing here is written down by hand:
     # ... and here
     payload["machine"] = machine
     lines.append(f"Machine: {machine_markdown(machine)}.")
+
+or ``machine = start_machine_record()`` ... ``end_machine_record(machine)`` where a block does not fit.
 """
 
 from __future__ import annotations
@@ -105,8 +107,9 @@ def gl_renderer() -> dict[str, Any]:
 def machine_info(*, renderer: bool = False) -> dict[str, Any]:
     """A snapshot of this machine (JSON-ready). ``renderer=True`` adds :func:`gl_renderer` as ``gl``.
 
-    ``loadavg`` is the load average now; :func:`recorded_machine` adds ``loadavg_start`` and
-    ``loadavg_end`` around a piece of work.
+    ``loadavg`` is the load average now; :func:`recorded_machine` (or :func:`start_machine_record` and
+    :func:`end_machine_record`) record ``loadavg_start`` and ``loadavg_end`` around a piece of work
+    instead. ``renderer=True`` sets ``MUJOCO_GL`` as rendering would, when it is unset.
     """
     info: dict[str, Any] = {
         "cpu": cpu_model(),
@@ -125,16 +128,28 @@ def machine_info(*, renderer: bool = False) -> dict[str, Any]:
     return info
 
 
-@contextlib.contextmanager
-def recorded_machine(*, renderer: bool = False) -> Iterator[dict[str, Any]]:
-    """Yield :func:`machine_info` with ``loadavg_start`` set; ``loadavg_end`` is added when the block ends
-    (also when it raises)."""
+def start_machine_record(*, renderer: bool = False) -> dict[str, Any]:
+    """:func:`machine_info` with ``loadavg_start`` (the load average now) instead of ``loadavg``."""
     info = machine_info(renderer=renderer)
     info["loadavg_start"] = info.pop("loadavg")
+    return info
+
+
+def end_machine_record(info: dict[str, Any]) -> dict[str, Any]:
+    """Add ``loadavg_end`` (the load average now) to a :func:`start_machine_record` dict and return it."""
+    info["loadavg_end"] = loadavg()
+    return info
+
+
+@contextlib.contextmanager
+def recorded_machine(*, renderer: bool = False) -> Iterator[dict[str, Any]]:
+    """Yield :func:`start_machine_record`; ``loadavg_end`` is added when the block ends (also when it
+    raises)."""
+    info = start_machine_record(renderer=renderer)
     try:
         yield info
     finally:
-        info["loadavg_end"] = loadavg()
+        end_machine_record(info)
 
 
 def _load(values: list[float] | None) -> str:
