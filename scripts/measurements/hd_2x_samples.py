@@ -8,8 +8,8 @@ imitation KL(teacher || student) on the benchmark's fresh teacher rollouts on th
 ``hyperpolicy imitation`` prints.
 
 Needs the outputs of ``hyperpolicy bench hyperdistill --json runs/bench_hyperdistill.json`` (which
-needs ``bench modumorph``'s teacher) under ``--work``; about 1 h on 2 cores for the two distillations
-alone. From the repository root:
+needs ``bench modumorph``'s teacher) under ``--work``: about 2 h of benchmarks on 2 cores before the
+two distillations (1.8M samples together). From the repository root:
 
     python scripts/measurements/hd_2x_samples.py --json docs/results/measurements/hd_2x_samples.json
 """
