@@ -145,3 +145,24 @@ def test_config_rejects_unknown_keys_and_bad_values():
         make_policy_config("modumorph", fa=False, hn=False)
     with pytest.raises(ValueError, match="unknown policy"):
         make_policy_config("gpt")
+
+
+def test_every_family_states_its_traits():
+    """Presets and PPO traits come from each policy's config class, not from the CLI."""
+    from hyperpolicy.policies import PRESETS, ppo_overrides
+
+    for name, entry in POLICIES.items():
+        assert set(entry.config_cls.presets()) == set(PRESETS), name
+        for preset in PRESETS:  # every preset builds a valid config
+            make_policy_config(name, preset)
+    assert make_policy_config("modumorph", "thesis").d_model == 128
+    assert make_policy_config("metamorph_star", "cpu").d_model == 64
+    assert make_policy_config("multi_robot_mlp", "cpu").hidden == (256, 256, 256)
+    # the MLPs train without KL early stopping; the Transformer and HN families keep the PPO preset's
+    assert ppo_overrides("mlp") == ppo_overrides("multi_robot_mlp") == {"target_kl": None}
+    for name in ("metamorph", "metamorph_star", "modumorph", "hyperdistill"):
+        assert ppo_overrides(name) == {}
+    with pytest.raises(ValueError, match="unknown policy 'nope'"):
+        ppo_overrides("nope")
+    with pytest.raises(ValueError, match="unknown preset 'huge'"):
+        make_policy_config("mlp", "huge")

@@ -72,6 +72,7 @@ def _robot_sets(work: Path, n_train: int, n_test: int) -> dict[str, list[str]]:
 
 
 def _train(policy: str, overrides: dict, robots: list[str], seed: int, steps: int, args, out: Path) -> Path:
+    from hyperpolicy.policies import ppo_overrides
     from hyperpolicy.rl.config import PPOConfig, TrainConfig
     from hyperpolicy.rl.ppo import train
 
@@ -79,7 +80,7 @@ def _train(policy: str, overrides: dict, robots: list[str], seed: int, steps: in
                       policy_overrides=overrides, task_overrides={"episode_length": args.episode_length},
                       ppo=PPOConfig(total_steps=steps, num_envs=16 if len(robots) > 1 else 8, rollout_steps=128,
                                     epochs=args.epochs, minibatch_size=512,
-                                    target_kl=None if policy == "mlp" else 0.05, checkpoint_every=20))
+                                    **{"target_kl": 0.05, **ppo_overrides(policy)}, checkpoint_every=20))
     done = out / "checkpoints" / "last"
     if done.exists() and (out / "metrics.jsonl").exists():
         n = len((out / "metrics.jsonl").read_text().splitlines())

@@ -76,6 +76,7 @@ def register(sub) -> None:
 
 
 def train_cmd(args) -> int:
+    from hyperpolicy.policies import ppo_overrides
     from hyperpolicy.policies.base import from_dict
     from hyperpolicy.rl.config import PPO_PRESETS, PPOConfig, TrainConfig
     from hyperpolicy.rl.ppo import train
@@ -92,9 +93,7 @@ def train_cmd(args) -> int:
                 if args.policy != "modumorph":
                     raise CLIError(f"--{flag} applies to --policy modumorph only")
                 overrides[flag] = getattr(args, flag) == "on"
-        base = PPO_PRESETS[args.ppo_preset or args.preset](args.task).__dict__
-        if args.policy in ("mlp", "multi_robot_mlp"):
-            base = {**base, "target_kl": None}  # KL early stopping is part of MetaMorph*/ModuMorph
+        base = {**PPO_PRESETS[args.ppo_preset or args.preset](args.task).__dict__, **ppo_overrides(args.policy)}
         flags = {"total_steps": args.total_steps, "num_envs": args.num_envs, "rollout_steps": args.rollout_steps,
                  "target_kl": args.target_kl}
         ppo = {**base, **{k: v for k, v in flags.items() if v is not None},

@@ -13,7 +13,8 @@ from hyperpolicy.utils.config import config_from_dict
 
 @dataclass(frozen=True)
 class DistillConfig:
-    """Defaults are the thesis settings (REFERENCE section 4); ``DISTILL_PRESETS["cpu"]`` fits 2 cores."""
+    """Defaults are the thesis settings (thesis ch. 7: Adam 3e-4, batch 5120, grad clip 0.5, 150 epochs);
+    ``DISTILL_PRESETS["cpu"]`` fits 2 cores."""
 
     data: str
     """Distillation dataset directory (``hyperpolicy collect``)."""

@@ -3,8 +3,12 @@
 >>> cfg = make_policy_config("modumorph", preset="cpu", fa=True, hn=False)
 >>> policy = build_policy("modumorph", cfg)
 
-Presets: ``thesis`` (d 128, 5 layers, 2 heads, feed-forward 1024; MLP 3 x 256) and ``cpu`` (d 64,
-3 layers, 2 heads, feed-forward 256; MLP 3 x 256), fitted to a 2-core machine.
+Each policy family owns its traits, next to its config (``PolicyConfig`` classmethods):
+
+- ``presets()``: the model sizes ``thesis`` (Transformers d 128, 5 layers, 2 heads, feed-forward
+  1024; MLP 3 x 256) and ``cpu`` (d 64, 3 layers, 2 heads, feed-forward 256; MLP 3 x 256), fitted
+  to a 2-core machine; HyperDistill has one size.
+- ``ppo_overrides()``: PPO fields the family fixes (the MLPs: no KL early stopping).
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from hyperpolicy.policies.base import ActorCritic, PolicyConfig, from_dict
+from hyperpolicy.policies.base import PRESET_NAMES, ActorCritic, PolicyConfig, from_dict
 from hyperpolicy.policies.hyperdistill import HyperDistillConfig, build_hyperdistill
 from hyperpolicy.policies.metamorph import MetaMorphConfig, MetaMorphStarConfig, build_metamorph
 from hyperpolicy.policies.mlp import MLPConfig, MultiRobotMLPConfig, build_mlp
@@ -36,35 +40,34 @@ POLICIES: dict[str, PolicyEntry] = {
     "hyperdistill": PolicyEntry(HyperDistillConfig, build_hyperdistill, "HN generating a base MLP per robot"),
 }
 
-TRANSFORMER_PRESETS = {
-    "thesis": {"d_model": 128, "n_layers": 5, "n_heads": 2, "d_ff": 1024},
-    "cpu": {"d_model": 64, "n_layers": 3, "n_heads": 2, "d_ff": 256},
-}
-MLP_PRESETS = {"thesis": {"hidden": (256, 256, 256)}, "cpu": {"hidden": (256, 256, 256)}}
-PRESETS = tuple(TRANSFORMER_PRESETS)
+PRESETS = PRESET_NAMES
+
+
+def _entry(name: str) -> PolicyEntry:
+    if name not in POLICIES:
+        raise ValueError(f"unknown policy '{name}'; registered: {sorted(POLICIES)}")
+    return POLICIES[name]
 
 
 def make_policy_config(name: str, preset: str = "cpu", **overrides) -> PolicyConfig:
-    if name not in POLICIES:
-        raise ValueError(f"unknown policy '{name}'; registered: {sorted(POLICIES)}")
-    if preset not in TRANSFORMER_PRESETS:
-        raise ValueError(f"unknown preset '{preset}'; available: {sorted(TRANSFORMER_PRESETS)}")
-    entry = POLICIES[name]
-    if issubclass(entry.config_cls, MLPConfig):
-        base = MLP_PRESETS[preset]
-    elif issubclass(entry.config_cls, HyperDistillConfig):
-        base = {}  # one size: the thesis student (base MLP 2 x 256) is already CPU-sized
-    else:
-        base = TRANSFORMER_PRESETS[preset]
-    return from_dict(entry.config_cls, {**base, **overrides})
+    """Config of policy ``name``: its family's ``preset`` size, then ``overrides``."""
+    cls = _entry(name).config_cls
+    presets = cls.presets()
+    if preset not in presets:
+        raise ValueError(f"unknown preset '{preset}'; available: {sorted(presets)}")
+    return from_dict(cls, {**presets[preset], **overrides})
+
+
+def ppo_overrides(name: str) -> dict[str, Any]:
+    """PPO config fields that policy ``name``'s family fixes (``PolicyConfig.ppo_overrides``)."""
+    return _entry(name).config_cls.ppo_overrides()
 
 
 def build_policy(name: str, config: PolicyConfig) -> ActorCritic:
-    if name not in POLICIES:
-        raise ValueError(f"unknown policy '{name}'; registered: {sorted(POLICIES)}")
+    _entry(name)
     if type(config) is not POLICIES[name].config_cls:
         raise TypeError(f"policy '{name}' takes {POLICIES[name].config_cls.__name__}, got {type(config).__name__}")
     return POLICIES[name].build(config)
 
 
-__all__ = ["POLICIES", "PRESETS", "ActorCritic", "PolicyConfig", "build_policy", "make_policy_config"]
+__all__ = ["POLICIES", "PRESETS", "ActorCritic", "PolicyConfig", "build_policy", "make_policy_config", "ppo_overrides"]

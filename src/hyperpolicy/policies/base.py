@@ -33,6 +33,12 @@ Batch = dict[str, torch.Tensor]
 
 from_dict = config_from_dict  # policy configs are built like every other config
 
+PRESET_NAMES = ("thesis", "cpu")
+"""Model-size presets every policy family answers (``PolicyConfig.presets``): ``thesis`` is the
+thesis' size, ``cpu`` fits a 2-core machine."""
+ENV_DIM_FIELDS = ("max_limbs", "max_joints", "state_dim", "context_dim", "heightmap_dim")
+"""PolicyConfig fields that the trainer fills in from the environment (not user settings)."""
+
 
 @dataclass(frozen=True)
 class PolicyConfig:
@@ -52,6 +58,18 @@ class PolicyConfig:
     """Action std (fixed unless learn_std)."""
     learn_std: bool = False
     """Learn a state-independent log-std per action slot."""
+
+    @classmethod
+    def presets(cls) -> dict[str, dict[str, Any]]:
+        """Model-size presets of this family: preset name (one of ``PRESET_NAMES``) -> config fields.
+        The default is one size for every preset."""
+        return {name: {} for name in PRESET_NAMES}
+
+    @classmethod
+    def ppo_overrides(cls) -> dict[str, Any]:
+        """PPO config fields this family sets on top of any PPO preset (a family trait, not a tuning
+        choice: e.g. the MLPs train without KL early stopping)."""
+        return {}
 
     def __post_init__(self):
         for f in ("max_limbs", "max_joints", "state_dim", "context_dim"):

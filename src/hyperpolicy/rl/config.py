@@ -13,7 +13,8 @@ from hyperpolicy.utils.config import config_from_dict as from_dict
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters (REFERENCE section 4); defaults sized for the 2-core ``cpu`` preset."""
+    """PPO hyperparameters (MetaMorph's reference run, Gupta et al., 2022; KL stop: thesis Table A.1).
+    Defaults are sized for the 2-core ``cpu`` preset."""
 
     total_steps: int = 200_000
     """Environment steps (all envs together) to train for."""
@@ -76,10 +77,10 @@ class PPOConfig:
 
 
 def thesis_ppo(task: str) -> PPOConfig:
-    """The thesis-scale PPO run for ``task`` (REFERENCE section 4): 32 envs x 2560 steps per iteration,
-    8 epochs, minibatch 5120, KL stop 0.05 (flat) / 0.03 (others), 100M steps (flat, incline,
-    exploration) or 200M (variable_terrain, obstacles). Meant for GPU machines; use with
-    ``--preset thesis`` (d 128, 5 layers, 2 heads, feed-forward 1024)."""
+    """The thesis-scale PPO run for ``task`` (MetaMorph, Gupta et al., 2022; KL stop: thesis Table A.1):
+    32 envs x 2560 steps per iteration, 8 epochs, minibatch 5120, KL stop 0.05 (flat) / 0.03 (others),
+    100M steps (flat, incline, exploration) or 200M (variable_terrain, obstacles). Meant for GPU
+    machines; use with ``--preset thesis`` (d 128, 5 layers, 2 heads, feed-forward 1024)."""
     long = task in ("variable_terrain", "obstacles")
     return PPOConfig(total_steps=200_000_000 if long else 100_000_000, num_envs=32, rollout_steps=2560, epochs=8,
                      minibatch_size=5120, warmup_iters=5, target_kl=0.05 if task == "flat" else 0.03,

@@ -10,7 +10,7 @@
 
 The encoder is a Transformer over limbs (default, 1 layer as in the reference), a per-limb MLP, or a
 GNN over the limb tree (needs ``limb_parent`` in the batch; the distillation dataset provides it).
-Head initialisation (REFERENCE section 3): head weights 0, head biases ~ N(0, 1/fan_in) for generated
+Head initialisation (thesis ch. 7, HyperDistill student): head weights 0, head biases ~ N(0, 1/fan_in) for generated
 weights and 0 for generated biases, so at step 0 every robot gets the same base MLP.
 
 ``generate`` runs once per robot; ``BaseMLP.apply`` is what a deployed specialist runs (and what
@@ -38,7 +38,8 @@ ENCODERS = ("transformer", "mlp", "gnn")
 
 @dataclass(frozen=True)
 class HyperDistillConfig(PolicyConfig):
-    """Defaults: the reference student for flat terrain (base MLP 2 x 256, 1-layer TF encoder)."""
+    """Defaults: the reference student for flat terrain (base MLP 2 x 256, 1-layer TF encoder). One size for
+    every preset (``presets()`` is the base class's): the thesis student is already CPU-sized."""
 
     base_hidden: tuple[int, ...] = (256, 256)
     """Widths of the generated base MLP's hidden layers (thesis B.2.3: 2 x 256 flat, 3 x 256 VT/obstacles)."""

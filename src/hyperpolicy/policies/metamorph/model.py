@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
@@ -39,6 +40,11 @@ class MetaMorphConfig(PolicyConfig):
     resampled masks. False: roll out in eval mode (no dropout)."""
     heightmap_hidden: tuple[int, ...] = (64, 64)
     """Height-map encoder widths (used when heightmap_dim > 0)."""
+
+    @classmethod
+    def presets(cls) -> dict[str, dict[str, Any]]:
+        return {"thesis": {"d_model": 128, "n_layers": 5, "n_heads": 2, "d_ff": 1024},
+                "cpu": {"d_model": 64, "n_layers": 3, "n_heads": 2, "d_ff": 256}}
 
     def __post_init__(self):
         super().__post_init__()

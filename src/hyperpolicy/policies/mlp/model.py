@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 
@@ -19,6 +20,14 @@ class MLPConfig(PolicyConfig):
     """Hidden widths (thesis: 3 x 256)."""
     use_context: bool = False
     """Concatenate each limb's context to its state (the multi-robot MLP)."""
+
+    @classmethod
+    def presets(cls) -> dict[str, dict[str, Any]]:
+        return {"thesis": {"hidden": (256, 256, 256)}, "cpu": {"hidden": (256, 256, 256)}}
+
+    @classmethod
+    def ppo_overrides(cls) -> dict[str, Any]:
+        return {"target_kl": None}  # KL early stopping belongs to MetaMorph*/ModuMorph (thesis ch. 6), not the MLPs
 
     def __post_init__(self):
         super().__post_init__()
