@@ -82,8 +82,8 @@ def test_analytic_flops_match_the_counter():
 
 
 def test_transformer_flops_match_the_counter():
-    from hyperpolicy.nn.flops import policy_cost, transformer_flops
-    from hyperpolicy.policies import build_policy, make_policy_config
+    from hyperpolicy.nn.flops import transformer_flops
+    from hyperpolicy.policies import build_policy, make_policy_config, policy_cost
 
     torch.manual_seed(0)
     cfg = make_policy_config("metamorph_star", d_model=16, n_layers=2, n_heads=2, d_ff=32)

@@ -141,7 +141,7 @@ def inference_cost(run, robot: str, task: str | None = None) -> dict[str, int]:
     import torch
 
     from hyperpolicy.envs.locomotion import LocomotionEnv
-    from hyperpolicy.nn.flops import policy_cost
+    from hyperpolicy.policies import policy_cost
 
     env = LocomotionEnv(robot, task or run.config.task, run.config.task_overrides, context_bounds=run.bounds)
     try:

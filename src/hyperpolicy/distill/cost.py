@@ -16,7 +16,11 @@ import numpy as np
 import torch
 
 from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_PROPRIO
-from hyperpolicy.nn.flops import count_params, measured_flops, transformer_flops
+from hyperpolicy.nn.flops import count_params, measured_flops
+from hyperpolicy.policies.metamorph.model import transformer_analytic_flops
+
+__all__ = ["policy_row", "specialist_row", "student_row", "teacher_row", "torch_policy_row",
+           "transformer_analytic_flops"]
 
 
 def median_us(fn, n: int = 300, warmup: int = 20) -> float:
@@ -41,18 +45,6 @@ def robot_obs(robot: str | Path, task: str, task_overrides: dict, bounds) -> dic
     finally:
         env.close()
     return {k: v[None] for k, v in obs.items()}
-
-
-def transformer_analytic_flops(cfg, fa: bool = False) -> int:
-    """2 M N FLOPs of a TransformerLimbNet actor over all ``max_limbs`` tokens (padding included)."""
-    in_dim = cfg.state_dim + cfg.context_dim
-    f = transformer_flops(cfg.max_limbs, cfg.d_model, cfg.d_ff, cfg.n_layers, in_dim, cfg.max_joints,
-                          qk_dim=getattr(cfg, "fa_hidden", None) if fa else None)
-    if fa:  # fixed attention: q/k projections and the attention scores depend on morphology only and are
-        # computed once per robot (generation); per step only softmax(...) @ V remains
-        L, d = cfg.max_limbs, cfg.d_model
-        f -= cfg.n_layers * (2 * getattr(cfg, "fa_hidden", d) * d * 2 * L + 2 * L * L * d)
-    return f
 
 
 def _onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
@@ -106,23 +98,12 @@ def policy_row(name: str, policy: torch.nn.Module, actor: torch.nn.Module, obs: 
 
 @torch.no_grad()
 def torch_policy_row(name: str, policy: torch.nn.Module, obs: dict[str, torch.Tensor]) -> dict[str, Any]:
-    """Cost row of a torch policy (PPO actor-critic or distilled student) on its batch-1 inputs ``obs``."""
-    from hyperpolicy.nn.flops import mlp_flops
-
-    actor, cfg = policy.actor, policy.config
-    fa, hn = getattr(actor, "fa", False), getattr(actor, "hn", False)
-    if hasattr(cfg, "d_model"):
-        analytic = transformer_analytic_flops(cfg, fa)
-    else:  # (multi-robot) MLP over the flattened padded limbs
-        per_limb = cfg.state_dim + (cfg.context_dim if cfg.use_context else 0)
-        analytic = mlp_flops([cfg.max_limbs * per_limb + cfg.heightmap_dim, *cfg.hidden,
-                              cfg.max_limbs * cfg.max_joints])
-    gen = (lambda: actor.generate(obs, ~obs["limb_mask"].bool())) if (fa or hn) else None
-    row = policy_row(name, policy, actor, obs, analytic, gen)
-    if hn:  # per step only the generated embedding/decoder of this robot run, not the HN itself
-        row["params_per_step"] = (count_params(actor) - count_params(actor.hn_context) - count_params(actor.hn_head)
-                                  - (count_params(actor.fa_context) if fa else 0)
-                                  + sum(s.numel for s in actor.hn_head.specs.values()) * cfg.max_limbs)
+    """Cost row of a torch policy (PPO actor-critic or distilled student) on its batch-1 inputs ``obs``.
+    The actor states its own cost (``LimbNetwork.generation``, ``step_params``, ``analytic_flops``)."""
+    actor = policy.actor
+    gen = (lambda: actor.generation(obs)) if actor.generation(obs) is not None else None
+    row = policy_row(name, policy, actor, obs, actor.analytic_flops(), gen)
+    row["params_per_step"] = actor.step_params()
     return row
 
 

@@ -29,6 +29,7 @@ from hyperpolicy.morphology.tree import Morphology, MorphologyError
 from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.policies.base import Batch, LimbNetwork, PolicyConfig
 from hyperpolicy.policies.hyperdistill import OBS_PARENT
+from hyperpolicy.policies.hyperdistill.model import base_mlp_flops
 
 STUDENTS: dict[str, tuple[str, dict[str, Any]]] = {
     "hyperdistill": ("hyperdistill", {}),
@@ -136,17 +137,8 @@ def robot_table(morphs: list[Morphology], bounds: ContextBounds, max_limbs: int,
     return RobotTable(np.stack(ctx), np.stack(lm), np.stack(am), np.stack(sm), parent)
 
 
-def flops_per_step_mlp(config) -> int:
-    """Analytic base-MLP FLOPs of a HyperDistill specialist with all ``max_limbs`` limbs (2 M N per layer)."""
-    S, J, H = config.state_dim, config.max_joints, config.base_hidden
-    f = 2 * config.max_limbs * S * H[0]
-    for a, b in zip(H[:-1], H[1:]):
-        f += 2 * (a + (config.heightmap_hidden[-1] if config.heightmap_dim and a == H[0] else 0)) * b
-    f += 2 * config.max_limbs * H[-1] * J
-    if config.heightmap_dim:
-        sizes = [config.heightmap_dim, *config.heightmap_hidden]
-        f += sum(2 * a * b for a, b in zip(sizes[:-1], sizes[1:]))
-    return f
+flops_per_step_mlp = base_mlp_flops
+"""Analytic base-MLP FLOPs of a HyperDistill specialist with all ``max_limbs`` limbs (the policy's own count)."""
 
 
 def log_std_from(std: np.ndarray) -> torch.Tensor:

@@ -3,7 +3,8 @@
 Analytic counting follows thesis B.2.2: a linear layer of M inputs and N outputs costs 2·M·N FLOPs
 per input row (multiply + add); activations, norms and biases are ignored. ``measured_flops`` runs
 a module under ``torch.utils.flop_counter.FlopCounterMode`` (which counts matmuls the same way) to
-cross-check the analytic numbers.
+cross-check the analytic numbers. The cost of a whole policy is policy-level code:
+:func:`hyperpolicy.policies.base.policy_cost`.
 """
 
 from __future__ import annotations
@@ -47,17 +48,3 @@ def transformer_flops(tokens: int, d_model: int, d_ff: int, n_layers: int, in_di
     per_layer = (linear_flops(qk_in, d_model, 2 * L) + linear_flops(d_model, d_model, 2 * L)
                  + 2 * (2 * L * L * d_model) + linear_flops(d_model, d_ff, L) + linear_flops(d_ff, d_model, L))
     return linear_flops(in_dim, d_model, L) + n_layers * per_layer + linear_flops(d_model, out_dim, L)
-
-
-def policy_cost(policy, obs) -> dict[str, int]:
-    """Deployment cost of an actor on a single-robot batch ``obs`` (B = 1): actor parameters, FLOPs
-    per inference step (the counter), and FLOPs of one generation call (HN weights / fixed attention,
-    done once per robot; 0 when the policy generates nothing)."""
-    from hyperpolicy.envs.locomotion.keys import OBS_LIMB_MASK
-
-    actor = policy.actor
-    cost = {"actor_params": count_params(actor), "step_flops": measured_flops(lambda: policy.action_mean(obs))}
-    generates = getattr(actor, "hn", False) or getattr(actor, "fa", False)
-    cost["generation_flops"] = (measured_flops(lambda: actor.generate(obs, ~obs[OBS_LIMB_MASK].bool()))
-                                if generates else 0)
-    return cost

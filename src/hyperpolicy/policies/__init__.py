@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from hyperpolicy.policies.base import PRESET_NAMES, ActorCritic, PolicyConfig, from_dict
+from hyperpolicy.policies.base import PRESET_NAMES, ActorCritic, PolicyConfig, from_dict, policy_cost
 from hyperpolicy.policies.hyperdistill import HyperDistillConfig, build_hyperdistill
 from hyperpolicy.policies.metamorph import MetaMorphConfig, MetaMorphStarConfig, build_metamorph
 from hyperpolicy.policies.mlp import MLPConfig, MultiRobotMLPConfig, build_mlp
@@ -70,4 +70,5 @@ def build_policy(name: str, config: PolicyConfig) -> ActorCritic:
     return POLICIES[name].build(config)
 
 
-__all__ = ["POLICIES", "PRESETS", "ActorCritic", "PolicyConfig", "build_policy", "make_policy_config", "ppo_overrides"]
+__all__ = ["POLICIES", "PRESETS", "ActorCritic", "PolicyConfig", "build_policy", "make_policy_config", "policy_cost",
+           "ppo_overrides"]

@@ -26,6 +26,7 @@ from hyperpolicy.envs.locomotion.keys import (
     OBS_LIMB_MASK,
     OBS_PROPRIO,
 )
+from hyperpolicy.nn.flops import count_params, measured_flops
 from hyperpolicy.utils.config import config_from_dict
 
 Batch = dict[str, torch.Tensor]
@@ -105,10 +106,30 @@ def gaussian_entropy(log_std: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 class LimbNetwork(nn.Module):
-    """Maps an observation batch to per-limb outputs (B, L, out_dim)."""
+    """Maps an observation batch to per-limb outputs (B, L, out_dim).
+
+    Every family also states its deployment cost through three methods (the cost code calls these,
+    never ``isinstance`` or attribute checks): ``generation`` (what runs once per robot),
+    ``step_params`` and ``analytic_flops`` (what runs per control step).
+    """
 
     def forward(self, obs: Batch) -> torch.Tensor:  # pragma: no cover - interface
         raise NotImplementedError
+
+    def generation(self, obs: Batch) -> Any:
+        """Run the per-robot step that a deployment does once per robot, for the robots of ``obs``
+        (hypernetwork-generated weights, fixed attention): the same call ``forward`` makes. Returns what
+        it generates; None (the default) for a network that generates nothing."""
+        return None
+
+    def step_params(self) -> int:
+        """Parameters that run per control step once generation is done (default: all of them)."""
+        return count_params(self)
+
+    def analytic_flops(self) -> int | None:
+        """2·M·N FLOPs (thesis B.2.2) of one control step over all ``max_limbs`` tokens, generation
+        excluded; None (the default) where the family has no analytic count."""
+        return None
 
 
 class ActorCritic(nn.Module):
@@ -152,6 +173,21 @@ class ActorCritic(nn.Module):
         mask = obs[OBS_ACTION_MASK]
         return (gaussian_log_prob(actions, mean, self.log_std, mask),
                 gaussian_entropy(self.log_std, mask), self.value(obs))
+
+
+@torch.no_grad()
+def policy_cost(policy: nn.Module, obs: Batch) -> dict[str, int]:
+    """Deployment cost of a policy's actor (an ``ActorCritic`` or a distilled student) on a
+    single-robot batch ``obs`` (B = 1), as torch's FLOP counter measures it: actor parameters
+    (``actor_params``; ``step_params`` of them run per step), FLOPs of one generation call
+    (``generation_flops``, once per robot; 0 when the actor generates nothing) and FLOPs per control
+    step after generation (``step_flops``: the actor regenerates on every call, so generation is
+    subtracted)."""
+    actor: LimbNetwork = policy.actor
+    generation = measured_flops(lambda: actor.generation(obs))
+    total = measured_flops(lambda: policy.action_mean(obs))
+    return {"actor_params": count_params(actor), "step_params": actor.step_params(),
+            "step_flops": total - generation, "generation_flops": generation}
 
 
 def token_inputs(obs: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:

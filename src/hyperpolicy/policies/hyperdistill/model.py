@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_LIMB_MASK, OBS_PROPRIO
+from hyperpolicy.nn.flops import count_params
 from hyperpolicy.nn.hyper import HyperHead, ParamSpec
 from hyperpolicy.nn.transformer import TransformerEncoder
 from hyperpolicy.policies.base import ActorCritic, Batch, LimbNetwork, PolicyConfig, mlp
@@ -194,14 +195,33 @@ class HyperDistillNet(LimbNetwork):
     def heightmap_features(self, hm: torch.Tensor | None) -> torch.Tensor | None:
         return None if self.heightmap is None or hm is None else self.heightmap(hm)
 
-    def forward(self, obs: Batch) -> torch.Tensor:
-        x, limb_mask = obs[OBS_PROPRIO], obs[OBS_LIMB_MASK]  # (B, L, S), (B, L)
-        ctx = obs[OBS_CONTEXT]
-        B, L, _ = x.shape
+    def _generate_batch(self, obs: Batch):
+        """(base-MLP tensors {name: (U, ...)} of the unique robots of ``obs``, first index (U,), inverse (B,))."""
+        ctx, limb_mask = obs[OBS_CONTEXT], obs[OBS_LIMB_MASK]  # (B, L, C), (B, L)
+        B = ctx.shape[0]
         key = torch.cat([ctx.reshape(B, -1), limb_mask.to(ctx.dtype)], dim=1)  # one row per robot
         _, first, inverse = _unique_rows(key)
         parent = obs[OBS_PARENT][first] if OBS_PARENT in obs else None
-        params = self.generate(ctx[first], limb_mask[first], parent)  # {name: (U, ...)}
+        return self.generate(ctx[first], limb_mask[first], parent), first, inverse
+
+    def generation(self, obs: Batch) -> dict[str, torch.Tensor]:
+        """The base-MLP tensors of the robots of ``obs`` (what an exported specialist stores)."""
+        return self._generate_batch(obs)[0]
+
+    def step_params(self) -> int:
+        """Per step only the generated base MLP runs (all ``max_limbs`` limbs) and the height-map encoder."""
+        L = self.cfg.max_limbs
+        generated = (L * sum(s.numel for s in self.base.limb_specs().values())
+                     + sum(s.numel for s in self.base.hidden_specs().values()))
+        return generated + (count_params(self.heightmap) if self.heightmap is not None else 0)
+
+    def analytic_flops(self) -> int:
+        return base_mlp_flops(self.cfg, self.out_dim)
+
+    def forward(self, obs: Batch) -> torch.Tensor:
+        x, limb_mask = obs[OBS_PROPRIO], obs[OBS_LIMB_MASK]  # (B, L, S), (B, L)
+        B, L, _ = x.shape
+        params, first, inverse = self._generate_batch(obs)  # {name: (U, ...)}
         hm = self.heightmap_features(obs.get(OBS_HEIGHTMAP))  # (B, Hm) | None
         # group the batch by robot into a padded (U, C, ...) block: one bmm per layer for all robots
         U = len(first)
@@ -228,6 +248,20 @@ def _unique_rows(key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.T
     first = torch.full((len(uniq),), key.shape[0], dtype=torch.long)
     first.scatter_reduce_(0, inverse, torch.arange(key.shape[0]), reduce="amin")
     return uniq, first, inverse
+
+
+def base_mlp_flops(cfg: HyperDistillConfig, out_dim: int | None = None) -> int:
+    """Analytic FLOPs (2 M N per layer) of the generated base MLP with all ``max_limbs`` limbs, the
+    height-map encoder included; ``out_dim`` per limb (default J, the actor)."""
+    S, J, H = cfg.state_dim, out_dim or cfg.max_joints, cfg.base_hidden
+    f = 2 * cfg.max_limbs * S * H[0]
+    for a, b in zip(H[:-1], H[1:]):
+        f += 2 * (a + (cfg.heightmap_hidden[-1] if cfg.heightmap_dim and a == H[0] else 0)) * b
+    f += 2 * cfg.max_limbs * H[-1] * J
+    if cfg.heightmap_dim:
+        sizes = [cfg.heightmap_dim, *cfg.heightmap_hidden]
+        f += sum(2 * a * b for a, b in zip(sizes[:-1], sizes[1:]))
+    return f
 
 
 def build_hyperdistill(cfg: HyperDistillConfig) -> ActorCritic:

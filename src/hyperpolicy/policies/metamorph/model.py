@@ -15,7 +15,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT
+from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_LIMB_MASK
+from hyperpolicy.nn.flops import count_params, transformer_flops
 from hyperpolicy.nn.hyper import HyperHead, ParamSpec
 from hyperpolicy.nn.transformer import TransformerEncoder
 from hyperpolicy.policies.base import ActorCritic, Batch, LimbNetwork, PolicyConfig, mlp, token_inputs
@@ -142,6 +143,21 @@ class TransformerLimbNet(LimbNetwork):
         attn = self.encoder.attention_weights(self.fa_context(ctx_u), pad_u) if self.fa else None
         return params, attn, inverse
 
+    def generation(self, obs: Batch):
+        """HN parameters and fixed attention of the robots of ``obs`` (``generate``); None with neither."""
+        return self.generate(obs, ~obs[OBS_LIMB_MASK].bool()) if (self.hn or self.fa) else None
+
+    def step_params(self) -> int:
+        """With HN, per step only the generated embedding/decoder of this robot run, not the HN itself."""
+        if not self.hn:
+            return count_params(self)
+        generated = sum(s.numel for s in self.hn_head.specs.values()) * self.cfg.max_limbs
+        return (count_params(self) - count_params(self.hn_context) - count_params(self.hn_head)
+                - (count_params(self.fa_context) if self.fa else 0) + generated)
+
+    def analytic_flops(self) -> int:
+        return transformer_analytic_flops(self.cfg, self.fa, self.out_dim)
+
     def forward(self, obs: Batch) -> torch.Tensor:
         tokens, pad, hm = token_inputs(obs)  # (B, L, S+C), (B, L), (B, H) | None
         B, L, _ = tokens.shape
@@ -162,6 +178,20 @@ class TransformerLimbNet(LimbNetwork):
         if params is not None:
             return grouped_linear(h, params["decoder.weight"], params["decoder.bias"], inverse)
         return self.decoder(h)  # (B, L, out)
+
+
+def transformer_analytic_flops(cfg: MetaMorphConfig, fa: bool = False, out_dim: int | None = None) -> int:
+    """2 M N FLOPs of a TransformerLimbNet (actor: ``out_dim`` = J) over all ``max_limbs`` tokens
+    (padding included). With fixed attention the q/k projections and the attention scores depend on
+    morphology only and are computed once per robot (generation): per step only softmax(...) @ V remains."""
+    in_dim = cfg.state_dim + cfg.context_dim
+    fa_hidden = cfg.fa_hidden if fa else None  # only a ModuMorphConfig has fixed attention
+    f = transformer_flops(cfg.max_limbs, cfg.d_model, cfg.d_ff, cfg.n_layers, in_dim, out_dim or cfg.max_joints,
+                          qk_dim=fa_hidden)
+    if fa:
+        L, d = cfg.max_limbs, cfg.d_model
+        f -= cfg.n_layers * (2 * fa_hidden * d * 2 * L + 2 * L * L * d)
+    return f
 
 
 def build_metamorph(cfg: MetaMorphConfig) -> ActorCritic:

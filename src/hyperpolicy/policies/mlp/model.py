@@ -8,6 +8,7 @@ from typing import Any
 import torch
 
 from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_LIMB_MASK, OBS_PROPRIO
+from hyperpolicy.nn.flops import mlp_flops
 from hyperpolicy.policies.base import ActorCritic, Batch, LimbNetwork, PolicyConfig, mlp
 
 
@@ -48,7 +49,12 @@ class MLPLimbNet(LimbNetwork):
         super().__init__()
         self.cfg, self.out_dim = cfg, out_dim
         per_limb = cfg.state_dim + (cfg.context_dim if cfg.use_context else 0)
-        self.net = mlp([cfg.max_limbs * per_limb + cfg.heightmap_dim, *cfg.hidden, cfg.max_limbs * out_dim])
+        self.sizes = [cfg.max_limbs * per_limb + cfg.heightmap_dim, *cfg.hidden, cfg.max_limbs * out_dim]
+        self.net = mlp(self.sizes)
+
+    def analytic_flops(self) -> int:
+        """The MLP over the flattened padded limbs (+ height map)."""
+        return mlp_flops(self.sizes)
 
     def forward(self, obs: Batch) -> torch.Tensor:
         x = obs[OBS_PROPRIO]  # (B, L, S)
