@@ -9,8 +9,9 @@ import hyperpolicy.policies.metamorph.model as metamorph
 from hyperpolicy.policies import build_policy, make_policy_config
 
 
-def loop_grouped_linear(x, weight, bias, inverse):
+def loop_grouped_linear(x, layer, params, groups):
     """The previous implementation: one einsum per robot in a Python loop."""
+    weight, bias, inverse = params["weight"], params["bias"], groups.inverse
     U = weight.shape[0]
     if x.shape[0] <= 2 * U:
         return torch.einsum("bli,bloi->blo", x, weight[inverse]) + bias[inverse]

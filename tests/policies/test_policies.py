@@ -115,8 +115,8 @@ def test_bias_hyperinit_modumorph_equals_metamorph_star():
         torch.testing.assert_close(hn.action_mean(obs), star.action_mean(obs), rtol=0, atol=1e-5)
         torch.testing.assert_close(hn.value(obs), star.value(obs), rtol=0, atol=1e-5)
     # and the HN really generates per-limb weights: different contexts, same matrix at init
-    params, _, inverse = hn.actor.generate(obs, ~obs[OBS_LIMB_MASK])
-    w = params["embed.weight"]
+    params, _, groups = hn.actor.generate(obs, ~obs[OBS_LIMB_MASK])
+    w = params["embed"]["weight"]
     assert w.shape[0] == 2, "samples 0 and 2 are one robot: weights are generated once per unique robot"
     torch.testing.assert_close(w[0, 0], w[1, 3])
 

@@ -2,14 +2,15 @@
 
 - :mod:`hyperpolicy.nn.hyper`: ``HyperHead``, the one hypernetwork output head (generation,
   Bias-HyperInit, 1/sqrt(d) context normalisation, heads shared across chunks).
-- :mod:`hyperpolicy.nn.functional`: target layers that run on generated parameters.
+- :mod:`hyperpolicy.nn.functional`: target layers that run on generated parameters (``TargetMLP``,
+  ``LimbLinear``: hypnettorch's ``param_shapes`` + ``forward(x, params)``) and ``group_by_robot``.
 - :mod:`hyperpolicy.nn.flops`: analytic parameter/FLOPs accounting (2·M·N per linear layer).
 
 Shape legend: B batch, T time, L limbs/tokens, J joint slots, D width, P generated parameters,
 R LoRA rank, E context-embedding width.
 """
 
-from hyperpolicy.nn.functional import TargetMLP, batched_linear
+from hyperpolicy.nn.functional import LimbLinear, RobotGroups, TargetMLP, batched_linear, group_by_robot
 from hyperpolicy.nn.hyper import HyperHead, ParamSpec
 
-__all__ = ["HyperHead", "ParamSpec", "TargetMLP", "batched_linear"]
+__all__ = ["HyperHead", "LimbLinear", "ParamSpec", "RobotGroups", "TargetMLP", "batched_linear", "group_by_robot"]

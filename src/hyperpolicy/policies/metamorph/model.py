@@ -17,7 +17,8 @@ from torch import nn
 
 from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_LIMB_MASK
 from hyperpolicy.nn.flops import count_params, transformer_flops
-from hyperpolicy.nn.hyper import HyperHead, ParamSpec
+from hyperpolicy.nn.functional import LimbLinear, RobotGroups, group_by_robot
+from hyperpolicy.nn.hyper import HyperHead
 from hyperpolicy.nn.transformer import TransformerEncoder
 from hyperpolicy.policies.base import ActorCritic, Batch, LimbNetwork, PolicyConfig, mlp, token_inputs
 
@@ -64,38 +65,16 @@ class MetaMorphStarConfig(MetaMorphConfig):
     embed_dropout: float = 0.0
 
 
-def unique_robots(obs: Batch, pad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Group a batch by robot: identical (context, mask) rows are one robot.
+def grouped_linear(x: torch.Tensor, layer: LimbLinear, params: dict[str, torch.Tensor],
+                   groups: RobotGroups) -> torch.Tensor:
+    """Per-robot, per-limb linear ``layer`` without materialising one weight copy per sample.
 
-    Returns (context of unique robots (U, L, C), their padding masks (U, L), inverse (B,) in [0, U)).
+    x (B, L, i); params weight (U, L, o, i), bias (U, L, o) of the batch's U robots. Returns (B, L, o).
     """
-    ctx = obs[OBS_CONTEXT]  # (B, L, C)
-    B, L, C = ctx.shape
-    key = torch.cat([ctx.reshape(B, -1), pad.to(ctx.dtype)], dim=1)  # (B, L*C + L)
-    uniq, inverse = torch.unique(key, dim=0, return_inverse=True)  # (U, L*C + L), (B,)
-    return uniq[:, : L * C].reshape(-1, L, C), uniq[:, L * C:].bool(), inverse
-
-
-def grouped_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, inverse: torch.Tensor) -> torch.Tensor:
-    """Per-robot, per-limb linear layer without materialising one weight copy per sample.
-
-    x (B, L, i); weight (U, L, o, i); bias (U, L, o); inverse (B,). Returns (B, L, o).
-    """
-    U = weight.shape[0]
-    if x.shape[0] <= 2 * U:  # nearly one robot per sample: a single batched einsum is cheapest
-        return torch.einsum("bli,bloi->blo", x, weight[inverse]) + bias[inverse]
+    if x.shape[0] <= 2 * groups.num_robots:  # nearly one robot per sample: a single batched einsum is cheapest
+        return layer(x, {k: v[groups.inverse] for k, v in params.items()})
     # group the samples of each robot into a padded (U, C, L, i) block: one batched einsum for all robots
-    B = x.shape[0]
-    counts = torch.bincount(inverse, minlength=U)  # (U,)
-    order = torch.argsort(inverse, stable=True)
-    rob = inverse[order]
-    rank = torch.arange(B) - (torch.cumsum(counts, 0) - counts)[rob]  # position inside the robot's group
-    x_pad = x.new_zeros(U, int(counts.max()), *x.shape[1:])
-    x_pad[rob, rank] = x[order]
-    y = torch.einsum("ucli,uloi->uclo", x_pad, weight) + bias[:, None]  # (U, C, L, o)
-    out = x.new_empty(B, x.shape[1], weight.shape[2])
-    out[order] = y[rob, rank]
-    return out
+    return groups.unpad(layer(groups.pad(x), params))  # (U, C, L, o) -> (B, L, o)
 
 
 class TransformerLimbNet(LimbNetwork):
@@ -111,14 +90,12 @@ class TransformerLimbNet(LimbNetwork):
         self.cfg, self.out_dim, self.hn, self.fa = cfg, out_dim, hn, fa
         d, token_dim = cfg.d_model, cfg.state_dim + cfg.context_dim
         self.dec_in = d + (cfg.heightmap_hidden[-1] if cfg.heightmap_dim else 0)
-        if hn:
+        if hn:  # the HN's targets: per-limb embedding and decoder (they hold no parameters)
+            self.hn_targets = nn.ModuleDict({"embed": LimbLinear(token_dim, d),
+                                             "decoder": LimbLinear(self.dec_in, out_dim)})
             self.hn_context = mlp([cfg.context_dim, hn_hidden, hn_hidden], last_activation=True)
-            self.hn_head = HyperHead(hn_hidden, {
-                "embed.weight": ParamSpec((d, token_dim)),
-                "embed.bias": ParamSpec((d,), "linear_bias", fan_in=token_dim),
-                "decoder.weight": ParamSpec((out_dim, self.dec_in)),
-                "decoder.bias": ParamSpec((out_dim,), "linear_bias", fan_in=self.dec_in),
-            }, bias_hyperinit=True, normalize_context=hn_context_norm)
+            specs = {f"{t}.{k}": v for t, target in self.hn_targets.items() for k, v in target.param_shapes.items()}
+            self.hn_head = HyperHead(hn_hidden, specs, bias_hyperinit=True, normalize_context=hn_context_norm)
         else:
             self.embed = nn.Linear(token_dim, d)
             self.decoder = nn.Linear(self.dec_in, out_dim)
@@ -132,16 +109,18 @@ class TransformerLimbNet(LimbNetwork):
 
     def generate(self, obs: Batch, pad: torch.Tensor):
         """Per-robot quantities, computed once per unique robot in the batch: HN parameters
-        {name: (U, L, ...)}, fixed-attention weights [(U, h, L, L)] per layer, and the inverse index."""
-        ctx_u, pad_u, inverse = unique_robots(obs, pad)
+        {target: {name: (U, L, ...)}}, fixed-attention weights [(U, h, L, L)] per layer, and the grouping."""
+        groups = group_by_robot(obs[OBS_CONTEXT], ~pad)
+        ctx_u, pad_u = obs[OBS_CONTEXT][groups.first], pad[groups.first]  # (U, L, C), (U, L)
         U, L, _ = ctx_u.shape
         params = None
         if self.hn:
             e = self.hn_context(ctx_u)  # (U, L, hn_hidden)
-            flat = self.hn_head(e.reshape(U * L, -1))  # {name: (U*L, ...)}
-            params = {k: v.reshape(U, L, *v.shape[1:]) for k, v in flat.items()}
+            flat = self.hn_head(e.reshape(U * L, -1))  # {"embed.weight": (U*L, ...), ...}
+            params = {t: {k: flat[f"{t}.{k}"].reshape(U, L, *flat[f"{t}.{k}"].shape[1:]) for k in target.param_shapes}
+                      for t, target in self.hn_targets.items()}
         attn = self.encoder.attention_weights(self.fa_context(ctx_u), pad_u) if self.fa else None
-        return params, attn, inverse
+        return params, attn, groups
 
     def generation(self, obs: Batch):
         """HN parameters and fixed attention of the robots of ``obs`` (``generate``); None with neither."""
@@ -151,7 +130,7 @@ class TransformerLimbNet(LimbNetwork):
         """With HN, per step only the generated embedding/decoder of this robot run, not the HN itself."""
         if not self.hn:
             return count_params(self)
-        generated = sum(s.numel for s in self.hn_head.specs.values()) * self.cfg.max_limbs
+        generated = self.hn_head.num_generated * self.cfg.max_limbs
         return (count_params(self) - count_params(self.hn_context) - count_params(self.hn_head)
                 - (count_params(self.fa_context) if self.fa else 0) + generated)
 
@@ -161,9 +140,9 @@ class TransformerLimbNet(LimbNetwork):
     def forward(self, obs: Batch) -> torch.Tensor:
         tokens, pad, hm = token_inputs(obs)  # (B, L, S+C), (B, L), (B, H) | None
         B, L, _ = tokens.shape
-        params, attn, inverse = self.generate(obs, pad) if (self.hn or self.fa) else (None, None, None)
+        params, attn, groups = self.generate(obs, pad) if (self.hn or self.fa) else (None, None, None)
         if params is not None:
-            x = grouped_linear(tokens, params["embed.weight"], params["embed.bias"], inverse)  # (B, L, d)
+            x = grouped_linear(tokens, self.hn_targets["embed"], params["embed"], groups)  # (B, L, d)
         else:
             x = self.embed(tokens)  # (B, L, d)
         x = x * math.sqrt(self.cfg.d_model)
@@ -171,12 +150,12 @@ class TransformerLimbNet(LimbNetwork):
             x = x + self.pos_embedding[:L]
         x = self.drop(x)
         if attn is not None:
-            attn = [a[inverse] for a in attn]  # (B, h, L, L) per layer
+            attn = [a[groups.inverse] for a in attn]  # (B, h, L, L) per layer
         h = self.encoder(x, pad, attn=attn)  # (B, L, d)
         if self.heightmap is not None:
             h = torch.cat([h, self.heightmap(hm)[:, None, :].expand(B, L, -1)], dim=-1)  # (B, L, dec_in)
         if params is not None:
-            return grouped_linear(h, params["decoder.weight"], params["decoder.bias"], inverse)
+            return grouped_linear(h, self.hn_targets["decoder"], params["decoder"], groups)  # (B, L, out)
         return self.decoder(h)  # (B, L, out)
 
 
