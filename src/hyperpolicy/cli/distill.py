@@ -10,15 +10,20 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hyperpolicy.cli import CLIError
-from hyperpolicy.cli.train import _json_arg, robot_files
+from hyperpolicy.cli.train import json_arg, robot_files
+
+if TYPE_CHECKING:  # pragma: no cover
+    from hyperpolicy.distill.config import DistillConfig
 
 
 def register(sub) -> None:
-    from hyperpolicy.distill.config import DISTILL_PRESETS
+    from hyperpolicy.distill.config import DISTILL_PRESETS, DistillConfig
     from hyperpolicy.distill.export import FORMATS
     from hyperpolicy.distill.students import STUDENTS
+    from hyperpolicy.utils.config import add_config_flags, field_docs
 
     p = sub.add_parser("pd", help="policy-distillation robots: the training robots + 1-3-mutation variants")
     p.add_argument("--robots", required=True, help="training robot set (DIR/xml/*.xml)")
@@ -41,21 +46,26 @@ def register(sub) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=collect_cmd)
 
-    p = sub.add_parser("distill", help="train a student on distillation data (torchrun for DDP)")
-    p.add_argument("--data", required=True)
-    p.add_argument("--student", choices=sorted(STUDENTS), default="hyperdistill")
+    p = sub.add_parser("distill", help="train a student on distillation data (torchrun for DDP)",
+                       description="Every DistillConfig field has a flag (help: the field's docstring). "
+                                   "Precedence: --preset < --config JSON < flag.")
+    docs = field_docs(DistillConfig)
+    robots = {"nargs": None, "type": str, "metavar": "PATH"}
+    distill_flags = add_config_flags(p, DistillConfig, exclude=("student_overrides",), extra={
+        "data": {"metavar": "DIR"},
+        "student": {"choices": sorted(STUDENTS)},
+        "epochs": {"help": docs["epochs"] + " (default: the --preset's)"},
+        "batch_size": {"help": docs["batch_size"] + " (default: the --preset's)"},
+        "eval_robots": {**robots, "help": docs["eval_robots"] + " A robot set, folder of XMLs or a file."},
+        "heldout_robots": {**robots, "help": docs["heldout_robots"] + " A robot set, folder of XMLs or a file."},
+    })
     p.add_argument("--preset", choices=sorted(DISTILL_PRESETS), default="cpu",
                    help="epochs and batch: thesis = 150 x 5120, cpu = 20 x 1024 (default %(default)s)")
-    p.add_argument("--epochs", type=int, default=None)
-    p.add_argument("--batch-size", type=int, default=None)
-    p.add_argument("--student-config", default=None, help='JSON object of student policy config overrides')
-    p.add_argument("--config", default=None, help='JSON object of DistillConfig overrides')
-    p.add_argument("--eval-robots", default=None, help="training robots to evaluate in simulation")
-    p.add_argument("--heldout-robots", default=None, help="held-out robots to evaluate zero-shot")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--student-config", default=None, help="JSON object of student policy config overrides")
+    p.add_argument("--config", default=None, help="JSON object of DistillConfig fields (each also has its flag)")
     p.add_argument("--out", required=True)
     p.add_argument("--resume", action="store_true")
-    p.set_defaults(func=distill_cmd)
+    p.set_defaults(func=distill_cmd, config_flags=distill_flags)
 
     p = sub.add_parser("imitation", help="KL(teacher || student) of a distilled student on a dataset's states")
     p.add_argument("--run", required=True, help="distillation run")
@@ -98,8 +108,20 @@ def collect_cmd(args) -> int:
     return 0
 
 
-def distill_cmd(args) -> int:
+def distill_config(args) -> DistillConfig:
+    """The DistillConfig of a ``distill`` command line: --preset < --config JSON < flags."""
     from hyperpolicy.distill.config import DISTILL_PRESETS, DistillConfig
+
+    d = {**DISTILL_PRESETS[args.preset], "student_overrides": json_arg(args.student_config, "--student-config"),
+         **json_arg(args.config, "--config"), **args.config_flags.values(args)}
+    for k in ("eval_robots", "heldout_robots"):
+        if isinstance(d.get(k), str):
+            d[k] = tuple(robot_files(d[k]))
+    return DistillConfig.from_dict(d)
+
+
+def distill_cmd(args) -> int:
+    from hyperpolicy.distill.config import DistillConfig
     from hyperpolicy.distill.train import dist_info, distill
 
     out = Path(args.out)
@@ -108,16 +130,7 @@ def distill_cmd(args) -> int:
             raise CLIError(f"--resume: {out} holds no run (no config.json)")
         cfg = DistillConfig.load(out / "config.json")
     else:
-        d = {**DISTILL_PRESETS[args.preset], "data": args.data, "student": args.student, "seed": args.seed,
-             "student_overrides": _json_arg(args.student_config, "--student-config")}
-        for k in ("epochs", "batch_size"):
-            if getattr(args, k) is not None:
-                d[k] = getattr(args, k)
-        if args.eval_robots:
-            d["eval_robots"] = tuple(robot_files(args.eval_robots))
-        if args.heldout_robots:
-            d["heldout_robots"] = tuple(robot_files(args.heldout_robots))
-        cfg = DistillConfig.from_dict({**d, **_json_arg(args.config, "--config")})
+        cfg = distill_config(args)
     distill(cfg, out, resume=args.resume)
     if dist_info()[0] == 0:
         print(f"run written to {out}")

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hyperpolicy.cli import CLIError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from hyperpolicy.rl.config import TrainConfig
 
 
 def robot_files(path: str | Path) -> list[str]:
@@ -20,7 +24,8 @@ def robot_files(path: str | Path) -> list[str]:
     raise CLIError(f"{p}: no robot MJCF files (expected DIR/xml/*.xml, DIR/*.xml or a file)")
 
 
-def _json_arg(text: str | None, what: str) -> dict:
+def json_arg(text: str | None, what: str) -> dict:
+    """The JSON object given to option ``what`` ({} when not given)."""
     if not text:
         return {}
     try:
@@ -33,31 +38,41 @@ def _json_arg(text: str | None, what: str) -> dict:
 
 
 def register(sub) -> None:
-    from hyperpolicy.envs.locomotion.tasks import list_tasks
+    from hyperpolicy.envs.locomotion.tasks import TASKS, list_tasks
     from hyperpolicy.policies import POLICIES, PRESETS
+    from hyperpolicy.policies.base import ENV_DIM_FIELDS
+    from hyperpolicy.rl.config import PPO_PRESETS, PPOConfig, TrainConfig
+    from hyperpolicy.utils.config import add_config_flags
 
-    p = sub.add_parser("train", help="train a morphology-control policy with PPO")
-    p.add_argument("--policy", choices=sorted(POLICIES), required=True)
-    p.add_argument("--task", choices=list_tasks(), default="flat")
-    p.add_argument("--robots", required=True, help="robot set dir (xml/ + metadata/), folder of XMLs or a file")
-    p.add_argument("--preset", choices=PRESETS, default="cpu", help="model size preset (default %(default)s)")
-    p.add_argument("--ppo-preset", choices=("cpu", "thesis"), default=None,
+    p = sub.add_parser("train", help="train a morphology-control policy with PPO",
+                       description="Every field of the run's configs has a flag (help: the field's docstring). "
+                                   "Precedence: preset < JSON option (--ppo-config ...) < flag.")
+    add_config_flags(p, TrainConfig, extra={
+        "policy": {"choices": sorted(POLICIES)},
+        "task": {"choices": list_tasks(), "required": False, "default": "flat", "help": "Registered locomotion task "
+                 "(default %(default)s)."},
+        "robots": {"nargs": None, "type": str, "metavar": "PATH",
+                   "help": "Robot set dir (xml/ + metadata/), folder of XMLs or a file: the training pool."},
+        "preset": {"choices": PRESETS, "help": "Model size preset (default %(default)s).", "default": "cpu"},
+        "seed": {"default": 0, "help": "Seed of the run (default %(default)s)."},
+    })
+    p.add_argument("--ppo-preset", choices=sorted(PPO_PRESETS), default=None,
                    help="PPO schedule: 'thesis' = the reference run for the task (32 x 2560 steps per iteration, "
                         "100M/200M steps; for GPU machines), 'cpu' = sized for 2 cores (default: --preset)")
-    p.add_argument("--total-steps", type=int, default=None, help="env steps (default: the PPO preset's)")
-    p.add_argument("--num-envs", type=int, default=None)
-    p.add_argument("--rollout-steps", type=int, default=None)
-    p.add_argument("--target-kl", type=float, default=None,
-                   help="KL early stopping threshold (preset: 0.05 flat, 0.03 others; MLPs: none)")
-    p.add_argument("--fa", choices=("on", "off"), default=None, help="ModuMorph fixed attention")
-    p.add_argument("--hn", choices=("on", "off"), default=None, help="ModuMorph hypernetwork layers")
-    p.add_argument("--policy-config", default=None, help='JSON object of policy config overrides')
-    p.add_argument("--task-config", default=None, help='JSON object of task config overrides')
-    p.add_argument("--ppo-config", default=None, help='JSON object of PPO config overrides')
-    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    p.set_defaults(func=train_cmd)
+    p.add_argument("--policy-config", default=None, help="JSON object of policy config fields")
+    p.add_argument("--task-config", default=None, help="JSON object of task config fields")
+    p.add_argument("--ppo-config", default=None, help="JSON object of PPO config fields")
+    flags = {
+        "ppo": add_config_flags(p, PPOConfig, title="PPO (PPOConfig)", default_note="the PPO preset's"),
+        "policy": add_config_flags(p, {k: e.config_cls for k, e in POLICIES.items()}, option="policy",
+                                   title="policy (the --policy's config; environment dimensions are filled in)",
+                                   exclude=ENV_DIM_FIELDS, default_note="the --preset's or the policy's"),
+        "task": add_config_flags(p, {k: t.config_cls for k, t in TASKS.items()}, option="task",
+                                 title="task (the --task's config)", default_note="the task's"),
+    }
+    p.set_defaults(func=train_cmd, config_flags=flags)
 
     e = sub.add_parser("eval", help="evaluate a trained run per robot")
     e.add_argument("--run", required=True)
@@ -75,10 +90,27 @@ def register(sub) -> None:
     k.set_defaults(func=pack_cmd)
 
 
-def train_cmd(args) -> int:
+def train_config(args) -> TrainConfig:
+    """The TrainConfig of a ``train`` command line: PPO preset < family traits < JSON options < flags."""
     from hyperpolicy.policies import ppo_overrides
-    from hyperpolicy.policies.base import from_dict
     from hyperpolicy.rl.config import PPO_PRESETS, PPOConfig, TrainConfig
+    from hyperpolicy.utils.config import ConfigFlagError, config_from_dict
+
+    flags = args.config_flags
+    try:
+        policy = {**json_arg(args.policy_config, "--policy-config"), **flags["policy"].values(args, args.policy)}
+        task = {**json_arg(args.task_config, "--task-config"), **flags["task"].values(args, args.task)}
+        ppo = {**PPO_PRESETS[args.ppo_preset or args.preset](args.task).__dict__, **ppo_overrides(args.policy),
+               **json_arg(args.ppo_config, "--ppo-config"), **flags["ppo"].values(args)}
+    except ConfigFlagError as e:
+        raise CLIError(str(e)) from e
+    return TrainConfig(policy=args.policy, task=args.task, robots=tuple(robot_files(args.robots)), seed=args.seed,
+                       preset=args.preset, policy_overrides=policy, task_overrides=task,
+                       ppo=config_from_dict(PPOConfig, ppo))
+
+
+def train_cmd(args) -> int:
+    from hyperpolicy.rl.config import TrainConfig
     from hyperpolicy.rl.ppo import train
 
     out = Path(args.out)
@@ -87,21 +119,7 @@ def train_cmd(args) -> int:
         if cfg is None:
             raise CLIError(f"--resume: {out} holds no run (no config.json)")
     else:
-        overrides = _json_arg(args.policy_config, "--policy-config")
-        for flag in ("fa", "hn"):
-            if getattr(args, flag) is not None:
-                if args.policy != "modumorph":
-                    raise CLIError(f"--{flag} applies to --policy modumorph only")
-                overrides[flag] = getattr(args, flag) == "on"
-        base = {**PPO_PRESETS[args.ppo_preset or args.preset](args.task).__dict__, **ppo_overrides(args.policy)}
-        flags = {"total_steps": args.total_steps, "num_envs": args.num_envs, "rollout_steps": args.rollout_steps,
-                 "target_kl": args.target_kl}
-        ppo = {**base, **{k: v for k, v in flags.items() if v is not None},
-               **_json_arg(args.ppo_config, "--ppo-config")}
-        cfg = TrainConfig(policy=args.policy, task=args.task, robots=tuple(robot_files(args.robots)),
-                          seed=args.seed, preset=args.preset, policy_overrides=overrides,
-                          task_overrides=_json_arg(args.task_config, "--task-config"),
-                          ppo=from_dict(PPOConfig, ppo))
+        cfg = train_config(args)
     train(cfg, out, resume=args.resume)
     print(f"run written to {out}")
     return 0

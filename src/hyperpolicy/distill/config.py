@@ -19,9 +19,11 @@ class DistillConfig:
     data: str
     """Distillation dataset directory (``hyperpolicy collect``)."""
     student: str = "hyperdistill"
+    """Registered student (distill.students.STUDENTS)."""
     student_overrides: dict[str, Any] = field(default_factory=dict)
     """Policy config fields of the student (e.g. {"encoder": "gnn", "context_dropout": 0.0})."""
     seed: int = 0
+    """Seed of the student init and the data order."""
     epochs: int = 150
     """Passes over the data (thesis: 150; 50 in ablations)."""
     total_samples: int | None = None
@@ -29,17 +31,21 @@ class DistillConfig:
     batch_size: int = 5120
     """Global batch (split across DDP ranks)."""
     lr: float = 3e-4
+    """Adam learning rate."""
     max_grad_norm: float = 0.5
+    """Clip the global gradient norm to this."""
     eval_every: int = 0
     """Epochs between evaluations in simulation (0: only at the end, if eval robots are given)."""
     eval_robots: tuple[str, ...] = ()
-    """Training robots evaluated in simulation (deterministic, one episode each)."""
+    """Training robots evaluated in simulation (deterministic, ``eval_episodes`` each)."""
     heldout_robots: tuple[str, ...] = ()
     """Held-out robots of unseen topology, evaluated zero-shot."""
     eval_episodes: int = 1
+    """Episodes per robot in each simulated evaluation."""
     checkpoint_every: int = 10
     """Epochs between checkpoints (the last epoch is always saved)."""
     keep_checkpoints: int = 2
+    """Checkpoints kept on disk (older ones are deleted; the last is always kept)."""
 
     def __post_init__(self):
         for f in ("epochs", "batch_size", "checkpoint_every", "eval_episodes"):

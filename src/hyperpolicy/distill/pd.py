@@ -18,9 +18,13 @@ class PDConfig:
     variants_per_robot: int = 9
     """Mutants per training robot (9 + the original = 10x the training set, the thesis ratio)."""
     min_mutations: int = 1
+    """Fewest mutation operators applied to make one mutant."""
     max_mutations: int = 3
+    """Most mutation operators applied to make one mutant (at most 3)."""
     include_originals: bool = True
+    """Keep the training robots themselves in the PD set."""
     seed: int = 0
+    """Seed of the mutations."""
 
     def __post_init__(self):
         if self.variants_per_robot < 0:

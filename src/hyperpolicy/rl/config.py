@@ -27,27 +27,38 @@ class PPOConfig:
     minibatch_size: int = 512
     """Samples per gradient step (reference 5120)."""
     lr: float = 3e-4
+    """Adam learning rate (peak, after warm-up)."""
     adam_eps: float = 1e-5
+    """Adam's epsilon."""
     warmup_iters: int = 3
     """Linear LR warm-up iterations, then cosine decay to 0 (``cosine``)."""
     cosine: bool = True
+    """Cosine decay of the learning rate to 0 after the warm-up (off: constant)."""
     clip: float = 0.2
     """Surrogate clip range."""
     value_clip: float | None = 0.2
     """Clipped value loss range (None: plain MSE)."""
     vf_coef: float = 0.5
+    """Weight of the value loss."""
     ent_coef: float = 0.0
+    """Weight of the entropy bonus (0 in the reference)."""
     max_grad_norm: float = 0.5
+    """Clip the global gradient norm to this."""
     gamma: float = 0.99
+    """Discount factor."""
     lam: float = 0.95
+    """GAE lambda."""
     target_kl: float | None = None
     """KL early stopping: stop the iteration's update when approx KL before a minibatch exceeds it
     (MetaMorph*: 0.05 flat, 0.03 other tasks)."""
     balanced_sampling: bool = True
     """After ``balance_warmup_iters``, sample robots with probability proportional to 1/EMA(episode length)."""
     balance_warmup_iters: int = 30
+    """Iterations of uniform robot sampling before balanced sampling starts."""
     ema_alpha: float = 0.1
+    """Smoothing of the per-robot episode-length EMA used by balanced sampling."""
     normalize_obs: bool = True
+    """Normalise proprioceptive observations by running mean and std (saved with the run)."""
     normalize_reward: bool = True
     """Divide rewards by the running std of the discounted return (clip +-10)."""
     num_workers: int | None = None
@@ -57,6 +68,7 @@ class PPOConfig:
     eval_every: int = 0
     """Iterations between deterministic evaluations on the training robots (TensorBoard eval/); 0: off."""
     keep_checkpoints: int = 3
+    """Checkpoints kept on disk (older ones are deleted; the last is always kept)."""
 
     def __post_init__(self):
         for f in ("total_steps", "num_envs", "rollout_steps", "epochs", "minibatch_size", "checkpoint_every"):
@@ -100,18 +112,21 @@ class TrainConfig:
     """Everything that defines a PPO run; saved as ``RUN/config.json``."""
 
     policy: str
-    """Registered policy name (mlp, multi_robot_mlp, metamorph, metamorph_star, modumorph)."""
+    """Registered policy name (mlp, multi_robot_mlp, metamorph, metamorph_star, modumorph, hyperdistill)."""
     task: str
     """Registered locomotion task."""
     robots: tuple[str, ...]
     """Robot MJCF files of the training pool."""
     seed: int = 0
+    """Seed of the policy init, the env resets and the action noise."""
     preset: str = "cpu"
+    """Model size preset of the policy family (thesis | cpu)."""
     policy_overrides: dict[str, Any] = field(default_factory=dict)
     """Policy config fields on top of the preset (e.g. {"fa": true, "hn": false})."""
     task_overrides: dict[str, Any] = field(default_factory=dict)
     """Task config fields (e.g. {"episode_length": 500})."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO hyperparameters (a PPO preset + overrides)."""
 
     def __post_init__(self):
         if not self.robots:

@@ -1,8 +1,29 @@
-"""Typed dataclass configs built from JSON-like dicts: the one place unknown keys are refused."""
+"""Typed dataclass configs: built from JSON-like dicts, documented per field, and turned into CLI flags.
+
+- ``config_from_dict``: the one place unknown keys are refused.
+- ``field_docs``: the docstring under each field (CleanRL style)::
+
+      lr: float = 3e-4
+      '''Adam learning rate.'''   (written with double quotes in the configs)
+
+  They are read from the class source with :mod:`ast` (as tyro does), not kept in
+  ``field(metadata=...)``: a docstring under the field is what a reader of the config sees, and it
+  needs no ``field()`` call around plain defaults. A field that a subclass re-declares (to change its
+  default) keeps the docstring of the class that documents it.
+- ``add_config_flags``: one argparse flag per field, with the docstring as ``--help``. The CLI
+  commands build their flags from the configs with it instead of copying them by hand.
+"""
 
 from __future__ import annotations
 
+import argparse
+import ast
 import dataclasses
+import inspect
+import textwrap
+import types
+import typing
+from collections.abc import Iterable, Mapping
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -21,3 +42,154 @@ def config_from_dict(cls: type[T], data: dict[str, Any], what: str | None = None
     if unknown:
         raise ValueError(f"{what or cls.__name__}: unknown config key(s) {unknown}; valid keys: {sorted(valid)}")
     return cls(**{k: _tuples(v) for k, v in data.items()})
+
+
+def _own_field_docs(cls: type) -> dict[str, str]:
+    """Docstrings directly under the annotated fields in ``cls``'s own class body."""
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError, SyntaxError):  # no source (frozen app): the flags then have no help text
+        return {}
+    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+            docs[node.target.id] = inspect.cleandoc(nxt.value.value)
+    return docs
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """Field name -> docstring for every documented field of dataclass ``cls`` (bases included)."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):  # subclasses last: their own docstrings win
+        if dataclasses.is_dataclass(klass):
+            docs.update(_own_field_docs(klass))
+    return {f.name: docs[f.name] for f in dataclasses.fields(cls) if f.name in docs}
+
+
+class ConfigFlagError(ValueError):
+    """A flag that the chosen config class does not have."""
+
+
+_UNSET = object()
+_TRUE, _FALSE = ("on", "true", "yes", "1"), ("off", "false", "no", "0")
+
+
+def _bool(text: str) -> bool:
+    t = text.lower()
+    if t in _TRUE or t in _FALSE:
+        return t in _TRUE
+    raise argparse.ArgumentTypeError(f"expected on/off (or true/false), got '{text}'")
+
+
+def _optional(cast):
+    def parse(text: str):
+        return None if text.lower() in ("none", "null") else cast(text)
+
+    parse.__name__ = getattr(cast, "__name__", "value")  # argparse names the type in its errors
+    return parse
+
+
+def _argparse_kwargs(hint: Any) -> dict[str, Any] | None:
+    """How argparse reads a value of type ``hint``; None for fields that have no flag (dicts, nested configs)."""
+    optional = False
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) != 1:
+            return None
+        optional, hint = True, args[0]
+    if hint is bool:
+        return {"nargs": "?", "const": True, "type": _bool, "metavar": "on|off"}
+    if hint in (int, float, str):
+        return {"type": _optional(hint) if optional else hint, "metavar": hint.__name__.upper()
+                + ("|none" if optional else "")}
+    if typing.get_origin(hint) is tuple:
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis and args[0] in (int, float, str):
+            return {"nargs": "+", "type": args[0], "metavar": args[0].__name__.upper()}
+        if args and all(a in (int, float, str) for a in args) and len(set(args)) == 1:
+            return {"nargs": len(args), "type": args[0], "metavar": args[0].__name__.upper()}
+    return None
+
+
+class ConfigFlags:
+    """The flags ``add_config_flags`` added; ``values`` reads back the ones given on the command line."""
+
+    def __init__(self, option: str | None, classes: Mapping[str, type], prefix: str = ""):
+        self.option, self.classes, self.prefix = option, dict(classes), prefix
+        self.fields: dict[str, str] = {}  # field name -> its flag
+
+    def dest(self, name: str) -> str:
+        """The argparse destination of field ``name`` (unique: it follows the flag, and flags cannot repeat)."""
+        return (self.prefix + name).replace("-", "_")
+
+    def values(self, args: argparse.Namespace, choice: str | None = None) -> dict[str, Any]:
+        """{field: value} of the flags given; with several classes, ``choice`` names the chosen one and a
+        flag that it does not have raises ``ConfigFlagError`` naming the classes that have it."""
+        out = {}
+        for name, flag in self.fields.items():
+            value = getattr(args, self.dest(name))
+            if value is _UNSET:
+                continue
+            if choice is not None:
+                valid = {f.name for f in dataclasses.fields(self.classes[choice])}
+                if name not in valid:
+                    owners = [k for k, c in self.classes.items() if name in {f.name for f in dataclasses.fields(c)}]
+                    raise ConfigFlagError(f"{flag} applies to --{self.option} {', '.join(owners)} only")
+            out[name] = tuple(value) if isinstance(value, list) else value
+        return out
+
+
+def add_config_flags(parser: argparse.ArgumentParser, classes: type | Mapping[str, type], *,
+                     title: str | None = None, option: str | None = None, exclude: Iterable[str] = (),
+                     extra: Mapping[str, Mapping[str, Any]] | None = None, default_note: str | None = None,
+                     prefix: str = "") -> ConfigFlags:
+    """Add ``--{prefix}field-name`` for every field of dataclass ``classes`` (or of several, keyed by the
+    value of CLI option ``--{option}`` that selects one) that argparse can read: numbers, strings,
+    booleans (``--flag``, ``--flag off``), optionals (``none``) and tuples (space-separated values).
+    Dict and nested-config fields get no flag. The help is the field's docstring and its default (or
+    ``default_note`` when the real default comes from elsewhere, e.g. a preset). ``extra`` adds or
+    replaces argparse arguments per field (``choices``, ``required``...). A flag name used twice in one
+    parser is argparse's conflict error, so two configs can never silently share a flag."""
+    if isinstance(classes, type):
+        classes = {classes.__name__: classes}
+    exclude, extra = set(exclude), extra or {}
+    group = parser.add_argument_group(title) if title else parser
+    seen: dict[str, tuple[dataclasses.Field, Any, str, list[str]]] = {}
+    for key, cls in classes.items():
+        hints = typing.get_type_hints(cls)
+        docs = field_docs(cls)
+        for f in dataclasses.fields(cls):
+            if f.name in exclude:
+                continue
+            if f.name in seen:
+                seen[f.name][3].append(key)
+                continue
+            seen[f.name] = (f, hints[f.name], docs.get(f.name, ""), [key])
+    flags = ConfigFlags(option, classes, prefix)
+    for name, (f, hint, doc, owners) in seen.items():
+        kwargs = _argparse_kwargs(hint)
+        if kwargs is None and name not in extra:
+            continue
+        kwargs = dict(kwargs or {})
+        has_default = f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+        help_text = doc.replace("\n", " ")
+        if option and len(owners) < len(classes):
+            help_text += f" [--{option} {', '.join(owners)}]"
+        if default_note:
+            help_text += f" (default: {default_note})"
+        elif has_default and len(classes) == 1 and f.default is not dataclasses.MISSING:
+            help_text += f" (default: {f.default})"
+        kwargs.update(help=help_text.replace("%", "%%"), default=_UNSET, dest=flags.dest(name))
+        if not has_default and len(classes) == 1:
+            kwargs["required"] = True
+        if "choices" in extra.get(name, {}):
+            kwargs.pop("metavar", None)  # argparse shows the choices
+        kwargs.update(extra.get(name, {}))
+        if kwargs.get("required"):
+            kwargs.pop("default")
+        flag = "--" + prefix + name.replace("_", "-")
+        group.add_argument(flag, **kwargs)
+        flags.fields[name] = flag
+    return flags

@@ -117,6 +117,7 @@ class ExplorationConfig(LocomotionConfig):
     cell_size: float = 1.0
     """Side (m) of the cells that earn +1 when first visited."""
     wall_height: float = 1.0
+    """Height (m) of the arena walls."""
 
     def __post_init__(self):
         super().__post_init__()
@@ -130,21 +131,29 @@ class VariableTerrainConfig(LocomotionConfig):
     track_x: tuple[float, float] = (-5.0, 75.0)
     """x extent (m) of the height-field track; the robot starts at x = 0 and runs towards +x."""
     track_width: float = 16.0
+    """Width (m) of the track along y."""
     resolution: float = 0.1
     """Height-field cell size (m)."""
     start_flat: float = 2.0
     """The track is flat for x < start_flat."""
     flat_half_length: tuple[float, float] = (1.0, 3.0)
+    """Range of half the length (m) of a flat stretch between two features."""
     hill_height: tuple[float, float] = (0.6, 1.2)
+    """Range of the height (m) of one hill."""
     hill_length: tuple[float, float] = (4.0, 8.0)
     """Length (m) of one sin^2 bump."""
     step_height: float = 0.2
+    """Rise (m) of one stair step."""
     step_count: tuple[int, int] = (1, 3)
     """Steps up (then as many down) in one staircase."""
     step_tread: tuple[float, float] = (0.5, 1.0)
+    """Range of the tread depth (m) of one stair step."""
     rugged_length: tuple[float, float] = (2.0, 4.0)
+    """Range of the length (m) of one rugged stretch."""
     rugged_square: float = 0.4
+    """Side (m) of the random-height squares of a rugged stretch."""
     rugged_height: float = 0.15
+    """Largest height (m) of a rugged square."""
 
     def __post_init__(self):
         super().__post_init__()
@@ -163,12 +172,15 @@ class VariableTerrainConfig(LocomotionConfig):
 class ObstaclesConfig(LocomotionConfig):
     heightmap: bool = True
     num_obstacles: int = 50
+    """Boxes placed anew every episode."""
     obstacle_half_size: tuple[float, float] = (0.5, 1.0)
     """Range of the boxes' x and y half sizes (m)."""
     obstacle_height: float = 2.0
     """Box (and wall) height (m): too tall to climb."""
     arena_x: tuple[float, float] = (-5.0, 55.0)
+    """x extent (m) of the walled arena; the robot starts at x = 0 and runs towards +x."""
     arena_width: float = 20.0
+    """Width (m) of the arena along y."""
     clear_radius: float = 2.0
     """No box within this distance (per axis) of the start."""
     grid_resolution: float = 0.1

@@ -51,8 +51,11 @@ class HyperDistillConfig(PolicyConfig):
     embed_dim: int = 64
     """E: width of the per-limb context embedding."""
     encoder_layers: int = 1
+    """Layers of the context encoder (Transformer or GNN; the MLP encoder has 2)."""
     encoder_heads: int = 2
+    """Attention heads of the Transformer context encoder."""
     encoder_ff: int = 128
+    """Feed-forward width of the Transformer context encoder."""
     context_dropout: float = 0.1
     """Dropout on the context embeddings (task-space regularisation; off in eval mode)."""
     heightmap_hidden: tuple[int, ...] = (64,)

@@ -30,7 +30,9 @@ class MetaMorphConfig(PolicyConfig):
     d_model: int = 128
     """Token width d."""
     n_layers: int = 5
+    """Transformer encoder layers."""
     n_heads: int = 2
+    """Attention heads per layer (d_model must be divisible by it)."""
     d_ff: int = 1024
     """Feed-forward width of each encoder layer."""
     pos_embedding: bool = True
