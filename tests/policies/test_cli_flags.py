@@ -31,7 +31,7 @@ def test_help_shows_the_field_docstrings(capsys):
     assert "--episode-length INT Control steps before truncation" in text  # the task config
     assert "--max-limbs" in text and "--state-dim" not in text  # the policy's env dimensions come from the env
     text = _help("distill", capsys)
-    assert "--total-samples INT|none If set, train on this many samples" in text
+    assert "--total-samples INT|none If set, train on exactly this many samples" in text
     assert "--lr FLOAT Adam learning rate. (default: 0.0003)" in text
 
 

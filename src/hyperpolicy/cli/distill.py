@@ -3,7 +3,7 @@
     hyperpolicy pd       --robots TRAIN --variants-per-robot 9 --out PD         PD robots (mutants)
     hyperpolicy collect  --teacher RUN --robots PD --transitions-per-robot N --out DATA
     hyperpolicy distill  --data DATA --student hyperdistill --out RUN [--eval-robots ...]
-    hyperpolicy export   --run RUN --robot ROBOT.xml --format npz|onnx|safetensors --out FILE
+    hyperpolicy export   --run RUN --robot ROBOT.xml --out FILE.npz|.onnx|.safetensors
     hyperpolicy imitation --run RUN --data HELDOUT_DATA          KL to the teacher on unseen robots' states
 """
 
@@ -76,8 +76,9 @@ def register(sub) -> None:
     p = sub.add_parser("export", help="generate a robot's specialist MLP once and write it")
     p.add_argument("--run", required=True, help="distillation run (hyperdistill student)")
     p.add_argument("--robot", required=True, help="robot MJCF (seen in training or not)")
-    p.add_argument("--format", choices=FORMATS, default="npz")
-    p.add_argument("--out", required=True)
+    p.add_argument("--format", choices=FORMATS, default=None,
+                   help="file format (default: from the --out suffix: .npz, .onnx or .safetensors)")
+    p.add_argument("--out", required=True, help="output file; its suffix names the format")
     p.set_defaults(func=export_cmd)
 
 
@@ -151,12 +152,30 @@ def imitation_cmd(args) -> int:
     return 0
 
 
+def export_format(out: str | Path, fmt: str | None) -> str:
+    """The format of ``export --out OUT [--format FMT]``: the suffix of OUT names it; ``--format`` must agree
+    with a known suffix and is needed for any other name."""
+    from hyperpolicy.distill.export import FORMATS
+
+    suffix = Path(out).suffix.lower().lstrip(".")
+    if suffix in FORMATS:
+        if fmt is not None and fmt != suffix:
+            raise CLIError(f"--format {fmt} does not match --out {out} (a .{suffix} file): drop --format or "
+                           f"name the file .{fmt}")
+        return suffix
+    if fmt is None:
+        raise CLIError(f"--out {out}: cannot tell the format from the name; end it in "
+                       f"{', '.join('.' + f for f in FORMATS)} or pass --format")
+    return fmt
+
+
 def export_cmd(args) -> int:
     from hyperpolicy.distill.export import export
     from hyperpolicy.distill.train import load_student
 
+    fmt = export_format(args.out, args.format)  # before any work
     run = load_student(args.run)
-    path, meta = export(run, args.robot, args.out, args.format)
+    path, meta = export(run, args.robot, args.out, fmt)
     print(f"wrote {path}: specialist for '{meta['robot']}' ({meta['num_limbs']} limbs, "
           f"{len(meta['actuator_names'])} actuators, base MLP {meta['hidden']}), generated in "
           f"{meta['generation_seconds'] * 1e3:.1f} ms")

@@ -27,7 +27,8 @@ class DistillConfig:
     epochs: int = 150
     """Passes over the data (thesis: 150; 50 in ablations)."""
     total_samples: int | None = None
-    """If set, train on this many samples instead of ``epochs`` passes (equal budgets across students)."""
+    """If set, train on exactly this many samples instead of ``epochs`` passes (equal budgets across
+    students): the last epoch stops part-way."""
     batch_size: int = 5120
     """Global batch (split across DDP ranks)."""
     lr: float = 3e-4

@@ -77,13 +77,26 @@ def batch_obs(data, table, norm_state: np.ndarray, idx: np.ndarray) -> dict[str,
     return obs
 
 
-def _samples_per_epoch(cfg: DistillConfig, n: int) -> tuple[int, int]:
-    """(epochs, batches per epoch) for this config and dataset size."""
-    per_epoch = max(1, n // cfg.batch_size)
+def _sample_budget(cfg: DistillConfig, n: int, world: int = 1) -> tuple[int, int, int]:
+    """(epochs, samples per full epoch, samples in the last epoch) for this config and dataset size.
+
+    An epoch is ``n // batch_size`` full batches (all ``n`` samples when ``n < batch_size``). With
+    ``total_samples`` the budget is honoured exactly: the last epoch stops part-way, its last batch
+    smaller. Under DDP that last batch keeps a multiple of ``world`` samples, so that no rank is left
+    without any (up to ``world - 1`` samples fewer)."""
+    bs = cfg.batch_size
+    per_epoch = (n // bs) * bs if n >= bs else n
     if cfg.total_samples is None:
-        return cfg.epochs, per_epoch
-    total_batches = max(1, cfg.total_samples // cfg.batch_size)
-    return max(1, -(-total_batches // per_epoch)), per_epoch
+        return cfg.epochs, per_epoch, per_epoch
+    epochs = -(-cfg.total_samples // per_epoch)
+    last = cfg.total_samples - (epochs - 1) * per_epoch
+    if world > 1:
+        last -= (last % bs) % world
+        if last == 0:  # fewer than ``world`` samples were left for the last epoch
+            epochs, last = epochs - 1, per_epoch
+        if epochs == 0:
+            raise ValueError(f"DistillConfig.total_samples ({cfg.total_samples}) is smaller than the {world} ranks")
+    return epochs, per_epoch, last
 
 
 def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Callable[[str], None] = print,
@@ -119,7 +132,7 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
         std = data.action_std.max(0)  # (A,) the teacher's std per slot (fixed for a fixed-std teacher)
         student = StudentPolicy(policy_name, pcfg, log_std_from(std))
         optimizer = torch.optim.Adam(student.parameters(), lr=cfg.lr)
-        epochs, per_epoch = _samples_per_epoch(cfg, len(data))
+        epochs, per_epoch, last_samples = _sample_budget(cfg, len(data), world)
         epoch, history = 0, []
         if resume:
             ckpt = load_checkpoint(out)
@@ -139,8 +152,12 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
             model = torch.nn.parallel.DistributedDataParallel(student)
         writer = SummaryWriter(str(out / "tb")) if rank == 0 else None
         if rank == 0:
+            budget = f"{epochs} epochs of {per_epoch:,} samples"
+            if last_samples != per_epoch:
+                budget += f" (the last one stops after {last_samples:,})"
+            total = (epochs - 1) * per_epoch + last_samples
             log(f"[distill] {cfg.student} ({policy_name}): {sum(p.numel() for p in student.parameters()):,} params, "
-                f"{len(data):,} transitions of {len(morphs)} robots, {epochs} epochs x {per_epoch} batches of "
+                f"{len(data):,} transitions of {len(morphs)} robots, {total:,} samples = {budget} in batches of "
                 f"{cfg.batch_size}, world {world}")
         stop = epochs if max_epochs is None else min(epochs, epoch + max_epochs)
         while epoch < stop:
@@ -149,8 +166,9 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
             perm = np.random.default_rng([cfg.seed, epoch]).permutation(len(data))
             losses = []
             student.train()
-            for b in range(per_epoch):
-                idx = perm[b * cfg.batch_size: (b + 1) * cfg.batch_size][rank::world]  # this rank's share
+            n_samples = last_samples if epoch + 1 == epochs else per_epoch
+            for b in range(-(-n_samples // cfg.batch_size)):
+                idx = perm[b * cfg.batch_size: min((b + 1) * cfg.batch_size, n_samples)][rank::world]  # rank's share
                 # --------------------------------------------------------------------- STEP
                 obs = batch_obs(data, table, norm_state, idx)
                 mean = model(obs)  # (B, A), padded slots 0
@@ -168,7 +186,7 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
                 losses.append(loss.item())
             epoch += 1
             dt = time.perf_counter() - t0
-            row = {"epoch": epoch, "loss": float(np.mean(losses)), "samples_per_s": per_epoch * cfg.batch_size / dt,
+            row = {"epoch": epoch, "loss": float(np.mean(losses)), "samples_per_s": n_samples / dt,
                    "time": time.time()}
             # ---------------------------------------------------------------------------- EVAL
             last = epoch == stop
