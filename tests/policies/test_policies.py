@@ -115,8 +115,8 @@ def test_bias_hyperinit_modumorph_equals_metamorph_star():
         torch.testing.assert_close(hn.action_mean(obs), star.action_mean(obs), rtol=0, atol=1e-5)
         torch.testing.assert_close(hn.value(obs), star.value(obs), rtol=0, atol=1e-5)
     # and the HN really generates per-limb weights: different contexts, same matrix at init
-    params, _, inverse = hn.actor.generate(obs, ~obs[OBS_LIMB_MASK])
-    w = params["embed.weight"]
+    params, _, groups = hn.actor.generate(obs, ~obs[OBS_LIMB_MASK])
+    w = params["embed"]["weight"]
     assert w.shape[0] == 2, "samples 0 and 2 are one robot: weights are generated once per unique robot"
     torch.testing.assert_close(w[0, 0], w[1, 3])
 
@@ -145,3 +145,24 @@ def test_config_rejects_unknown_keys_and_bad_values():
         make_policy_config("modumorph", fa=False, hn=False)
     with pytest.raises(ValueError, match="unknown policy"):
         make_policy_config("gpt")
+
+
+def test_every_family_states_its_traits():
+    """Presets and PPO traits come from each policy's config class, not from the CLI."""
+    from hyperpolicy.policies import PRESETS, ppo_overrides
+
+    for name, entry in POLICIES.items():
+        assert set(entry.config_cls.presets()) == set(PRESETS), name
+        for preset in PRESETS:  # every preset builds a valid config
+            make_policy_config(name, preset)
+    assert make_policy_config("modumorph", "thesis").d_model == 128
+    assert make_policy_config("metamorph_star", "cpu").d_model == 64
+    assert make_policy_config("multi_robot_mlp", "cpu").hidden == (256, 256, 256)
+    # the MLPs train without KL early stopping; the Transformer and HN families keep the PPO preset's
+    assert ppo_overrides("mlp") == ppo_overrides("multi_robot_mlp") == {"target_kl": None}
+    for name in ("metamorph", "metamorph_star", "modumorph", "hyperdistill"):
+        assert ppo_overrides(name) == {}
+    with pytest.raises(ValueError, match="unknown policy 'nope'"):
+        ppo_overrides("nope")
+    with pytest.raises(ValueError, match="unknown preset 'huge'"):
+        make_policy_config("mlp", "huge")

@@ -67,6 +67,7 @@ def _robot_sets(work: Path, n_train: int, n_test: int) -> dict[str, list[str]]:
 def train_method(policy: str, overrides: dict, robots: list[str], seed: int, steps: int, args,
                  out: Path) -> Path:
     """Train (or reuse, or resume) one method's PPO run with this benchmark's settings."""
+    from hyperpolicy.policies import ppo_overrides
     from hyperpolicy.rl.config import PPOConfig, TrainConfig
     from hyperpolicy.rl.ppo import train_or_resume
 
@@ -74,7 +75,7 @@ def train_method(policy: str, overrides: dict, robots: list[str], seed: int, ste
                       policy_overrides=overrides, task_overrides={"episode_length": args.episode_length},
                       ppo=PPOConfig(total_steps=steps, num_envs=16 if len(robots) > 1 else 8, rollout_steps=128,
                                     epochs=args.epochs, minibatch_size=512,
-                                    target_kl=None if policy == "mlp" else 0.05, checkpoint_every=20))
+                                    **{"target_kl": 0.05, **ppo_overrides(policy)}, checkpoint_every=20))
     return train_or_resume(cfg, out)
 
 

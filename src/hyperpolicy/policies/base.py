@@ -26,12 +26,19 @@ from hyperpolicy.envs.locomotion.keys import (
     OBS_LIMB_MASK,
     OBS_PROPRIO,
 )
+from hyperpolicy.nn.flops import count_params, measured_flops
 from hyperpolicy.utils.config import config_from_dict
 
 Batch = dict[str, torch.Tensor]
 
 
 from_dict = config_from_dict  # policy configs are built like every other config
+
+PRESET_NAMES = ("thesis", "cpu")
+"""Model-size presets every policy family answers (``PolicyConfig.presets``): ``thesis`` is the
+thesis' size, ``cpu`` fits a 2-core machine."""
+ENV_DIM_FIELDS = ("max_limbs", "max_joints", "state_dim", "context_dim", "heightmap_dim")
+"""PolicyConfig fields that the trainer fills in from the environment (not user settings)."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +59,18 @@ class PolicyConfig:
     """Action std (fixed unless learn_std)."""
     learn_std: bool = False
     """Learn a state-independent log-std per action slot."""
+
+    @classmethod
+    def presets(cls) -> dict[str, dict[str, Any]]:
+        """Model-size presets of this family: preset name (one of ``PRESET_NAMES``) -> config fields.
+        The default is one size for every preset."""
+        return {name: {} for name in PRESET_NAMES}
+
+    @classmethod
+    def ppo_overrides(cls) -> dict[str, Any]:
+        """PPO config fields this family sets on top of any PPO preset (a family trait, not a tuning
+        choice: e.g. the MLPs train without KL early stopping)."""
+        return {}
 
     def __post_init__(self):
         for f in ("max_limbs", "max_joints", "state_dim", "context_dim"):
@@ -87,10 +106,30 @@ def gaussian_entropy(log_std: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 class LimbNetwork(nn.Module):
-    """Maps an observation batch to per-limb outputs (B, L, out_dim)."""
+    """Maps an observation batch to per-limb outputs (B, L, out_dim).
+
+    Every family also states its deployment cost through three methods (the cost code calls these,
+    never ``isinstance`` or attribute checks): ``generation`` (what runs once per robot),
+    ``step_params`` and ``analytic_flops`` (what runs per control step).
+    """
 
     def forward(self, obs: Batch) -> torch.Tensor:  # pragma: no cover - interface
         raise NotImplementedError
+
+    def generation(self, obs: Batch) -> Any:
+        """Run the per-robot step that a deployment does once per robot, for the robots of ``obs``
+        (hypernetwork-generated weights, fixed attention): the same call ``forward`` makes. Returns what
+        it generates; None (the default) for a network that generates nothing."""
+        return None
+
+    def step_params(self) -> int:
+        """Parameters that run per control step once generation is done (default: all of them)."""
+        return count_params(self)
+
+    def analytic_flops(self) -> int | None:
+        """2·M·N FLOPs (thesis B.2.2) of one control step over all ``max_limbs`` tokens, generation
+        excluded; None (the default) where the family has no analytic count."""
+        return None
 
 
 class ActorCritic(nn.Module):
@@ -134,6 +173,21 @@ class ActorCritic(nn.Module):
         mask = obs[OBS_ACTION_MASK]
         return (gaussian_log_prob(actions, mean, self.log_std, mask),
                 gaussian_entropy(self.log_std, mask), self.value(obs))
+
+
+@torch.no_grad()
+def policy_cost(policy: nn.Module, obs: Batch) -> dict[str, int]:
+    """Deployment cost of a policy's actor (an ``ActorCritic`` or a distilled student) on a
+    single-robot batch ``obs`` (B = 1), as torch's FLOP counter measures it: actor parameters
+    (``actor_params``; ``step_params`` of them run per step), FLOPs of one generation call
+    (``generation_flops``, once per robot; 0 when the actor generates nothing) and FLOPs per control
+    step after generation (``step_flops``: the actor regenerates on every call, so generation is
+    subtracted)."""
+    actor: LimbNetwork = policy.actor
+    generation = measured_flops(lambda: actor.generation(obs))
+    total = measured_flops(lambda: policy.action_mean(obs))
+    return {"actor_params": count_params(actor), "step_params": actor.step_params(),
+            "step_flops": total - generation, "generation_flops": generation}
 
 
 def token_inputs(obs: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
