@@ -23,7 +23,7 @@ from hyperpolicy.distill.students import gaussian_kl, robot_table
 from hyperpolicy.distill.train import distill, load_student
 from hyperpolicy.envs.locomotion import LocomotionEnv
 from hyperpolicy.envs.locomotion.env import load_robot
-from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_LIMB_MASK, OBS_PROPRIO
+from hyperpolicy.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_LIMB_MASK, OBS_PROPRIO
 from hyperpolicy.morphology.tree import MorphologyError
 from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.policies.hyperdistill import OBS_PARENT
@@ -388,7 +388,7 @@ def test_example_drives_mujoco_without_torch(student, robots, tmp_path):
 def test_height_map_task_end_to_end(robots, tmp_path):
     """variable_terrain: the height map is stored, encoded by the shared encoder and exported."""
     from hyperpolicy.distill.collect import collect
-    from hyperpolicy.envs.locomotion.keys import OBS_HEIGHTMAP
+    from hyperpolicy.keys import OBS_HEIGHTMAP
     from hyperpolicy.rl.config import PPOConfig, TrainConfig
     from hyperpolicy.rl.evaluate import load_run
     from hyperpolicy.rl.ppo import train

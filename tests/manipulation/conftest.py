@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.data.lerobot import DatasetWriter, Feature
 from hyperpolicy.utils.gl import RenderUnavailable, ensure_gl_backend
 

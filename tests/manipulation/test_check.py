@@ -9,7 +9,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.data.check import check_dataset
 from hyperpolicy.data.dataset import DemoDataset
 from hyperpolicy.data.errors import DatasetError

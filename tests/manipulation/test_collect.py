@@ -8,8 +8,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from hyperpolicy import keys
 from hyperpolicy.data import collect as collect_mod
-from hyperpolicy.data import keys
 from hyperpolicy.data.check import check_dataset
 from hyperpolicy.data.collect import CollectConfig, collect_metaworld
 from hyperpolicy.data.dataset import DemoDataset

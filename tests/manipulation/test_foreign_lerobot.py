@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 import torch
 from PIL import Image
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.data.check import check_dataset
 from hyperpolicy.data.dataset import DemoDataset
 

@@ -8,7 +8,7 @@ import h5py
 import numpy as np
 import pytest
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.data.check import check_dataset
 from hyperpolicy.data.dataset import DemoDataset
 from hyperpolicy.data.errors import DatasetError

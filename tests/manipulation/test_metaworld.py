@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.envs.manipulation import (
     INSTRUCTIONS,
     MT10,

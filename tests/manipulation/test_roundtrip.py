@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.data.check import check_dataset
 from hyperpolicy.data.dataset import DatasetConfig, DemoDataset, TaskBalancedSampler, normalize, split_episodes
 from hyperpolicy.data.errors import DatasetError

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from hyperpolicy.envs.locomotion.keys import (
+from hyperpolicy.keys import (
     OBS_ACTION_MASK,
     OBS_CONTEXT,
     OBS_HEIGHTMAP,

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK
+from hyperpolicy.keys import OBS_ACTION_MASK
 from hyperpolicy.morphology.tree import Morphology
 from hyperpolicy.rl.evaluate import LoadedRun, load_run
 from hyperpolicy.utils.io import atomic_path

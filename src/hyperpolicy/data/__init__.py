@@ -2,12 +2,11 @@
 
 Heavy modules (torch, h5py, the simulator) are imported by the submodules that need them:
 ``hyperpolicy.data.dataset`` (PyTorch), ``hyperpolicy.data.collect`` (Meta-World),
-``hyperpolicy.data.hdf5_import`` (robomimic/LIBERO).
+``hyperpolicy.data.hdf5_import`` (robomimic/LIBERO). The batch keys live in :mod:`hyperpolicy.keys`.
 """
 
-from hyperpolicy.data import keys
 from hyperpolicy.data.check import Problem, check_dataset
 from hyperpolicy.data.errors import DatasetError
 from hyperpolicy.data.lerobot import DatasetMeta, DatasetWriter, Feature
 
-__all__ = ["DatasetError", "DatasetMeta", "DatasetWriter", "Feature", "Problem", "check_dataset", "keys"]
+__all__ = ["DatasetError", "DatasetMeta", "DatasetWriter", "Feature", "Problem", "check_dataset"]

@@ -18,7 +18,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.data.errors import DatasetError
 from hyperpolicy.data.lerobot import (
     EPISODE_COLUMNS,

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.data.errors import DatasetError
 from hyperpolicy.data.lerobot import INFO_PATH, DatasetWriter, Feature
 from hyperpolicy.envs.manipulation.metaworld_env import (

@@ -1,6 +1,6 @@
 """PyTorch access to LeRobot v3.0 demonstration datasets: dataset, task-balanced sampler, splits.
 
-One item (keys from :mod:`hyperpolicy.data.keys`; batched by the default collate)::
+One item (keys from :mod:`hyperpolicy.keys`; batched by the default collate)::
 
     observation.images.<cam>            (C, H, W) float32 in [0, 1]         batch (B, C, H, W)
     observation.state                   (S,) float32                        batch (B, S)
@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.data.errors import DatasetError
 from hyperpolicy.data.lerobot import STATS_PATH, DatasetMeta, decode_image
 from hyperpolicy.data.reader import Frames, load_frames

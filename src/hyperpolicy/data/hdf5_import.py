@@ -29,7 +29,7 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.data.errors import DatasetError
 from hyperpolicy.data.lerobot import DatasetMeta, DatasetWriter, Feature
 from hyperpolicy.utils.io import atomic_dir

@@ -32,7 +32,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from PIL import Image
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.data.errors import DatasetError
 from hyperpolicy.utils.io import atomic_path, atomic_write_json
 

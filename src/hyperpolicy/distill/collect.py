@@ -18,7 +18,7 @@ import torch
 
 from hyperpolicy.distill.dataset import FORMAT, DistillDataError, read_manifest, write_chunk, write_manifest
 from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
-from hyperpolicy.envs.locomotion.keys import (
+from hyperpolicy.keys import (
     OBS_ACTION_MASK,
     OBS_HEIGHTMAP,
     OBS_LIMB_MASK,

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_PROPRIO
+from hyperpolicy.keys import OBS_CONTEXT, OBS_PROPRIO
 from hyperpolicy.nn.flops import count_params, measured_flops, transformer_flops
 
 

@@ -16,7 +16,7 @@ import torch
 
 from hyperpolicy.distill.students import gaussian_kl, robot_table, student_inputs
 from hyperpolicy.envs.locomotion.env import load_robot
-from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK, OBS_HEIGHTMAP, OBS_PROPRIO
+from hyperpolicy.keys import OBS_ACTION_MASK, OBS_HEIGHTMAP, OBS_PROPRIO
 from hyperpolicy.policies.hyperdistill import HyperDistillNet
 from hyperpolicy.rl.evaluate import run_episodes
 

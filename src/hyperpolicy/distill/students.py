@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_PROPRIO, OBS_STATE_MASK
+from hyperpolicy.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.morphology.features import ContextBounds, check_padding, limb_context, masks
 from hyperpolicy.morphology.tree import Morphology, MorphologyError
 from hyperpolicy.policies import build_policy, make_policy_config

@@ -33,7 +33,7 @@ from hyperpolicy.distill.students import (
     student_policy_config,
 )
 from hyperpolicy.envs.locomotion.env import load_robot
-from hyperpolicy.envs.locomotion.keys import (
+from hyperpolicy.keys import (
     OBS_ACTION_MASK,
     OBS_CONTEXT,
     OBS_HEIGHTMAP,

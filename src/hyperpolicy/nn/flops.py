@@ -53,7 +53,7 @@ def policy_cost(policy, obs) -> dict[str, int]:
     """Deployment cost of an actor on a single-robot batch ``obs`` (B = 1): actor parameters, FLOPs
     per inference step (the counter), and FLOPs of one generation call (HN weights / fixed attention,
     done once per robot; 0 when the policy generates nothing)."""
-    from hyperpolicy.envs.locomotion.keys import OBS_LIMB_MASK
+    from hyperpolicy.keys import OBS_LIMB_MASK
 
     actor = policy.actor
     cost = {"actor_params": count_params(actor), "step_flops": measured_flops(lambda: policy.action_mean(obs))}

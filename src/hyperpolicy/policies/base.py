@@ -6,7 +6,7 @@ joint slots give the action mean (flattened to ``(B, L*J)``), the critic's k = 1
 averaged over real limbs. Actions are Gaussian with a fixed std (0.9) or a learnable one; log-probs
 and entropies sum over valid actuator slots only.
 
-Observation batch keys come from :mod:`hyperpolicy.envs.locomotion.keys`.
+Observation batch keys come from :mod:`hyperpolicy.keys`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from hyperpolicy.envs.locomotion.keys import (
+from hyperpolicy.keys import (
     OBS_ACTION_MASK,
     OBS_CONTEXT,
     OBS_HEIGHTMAP,

@@ -24,9 +24,9 @@ import torch
 
 from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
 from hyperpolicy.envs.locomotion.env import load_robot
-from hyperpolicy.envs.locomotion.keys import OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.envs.locomotion.tasks import make_config
 from hyperpolicy.envs.normalizer import RunningNormalizer
+from hyperpolicy.keys import OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.morphology.features import ContextBounds
 from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.policies.base import ActorCritic

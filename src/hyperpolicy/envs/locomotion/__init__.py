@@ -1,16 +1,6 @@
 """Universal morphology control: locomotion tasks for any robot of the limb-tree model."""
 
 from hyperpolicy.envs.locomotion.env import LocomotionEnv, RobotAssets, RobotSim, load_robot
-from hyperpolicy.envs.locomotion.keys import (
-    OBS_ACTION_MASK,
-    OBS_CONTEXT,
-    OBS_HEIGHTMAP,
-    OBS_KEYS,
-    OBS_LIMB_MASK,
-    OBS_PROPRIO,
-    OBS_STATE_MASK,
-    reward_key,
-)
 from hyperpolicy.envs.locomotion.tasks import (
     TASKS,
     LocomotionConfig,
@@ -21,6 +11,16 @@ from hyperpolicy.envs.locomotion.tasks import (
     register_task,
 )
 from hyperpolicy.envs.locomotion.terrain import HEIGHTMAP_SHAPE, HEIGHTMAP_SIZE, heightmap_offsets
+from hyperpolicy.keys import (
+    OBS_ACTION_MASK,
+    OBS_CONTEXT,
+    OBS_HEIGHTMAP,
+    OBS_KEYS,
+    OBS_LIMB_MASK,
+    OBS_PROPRIO,
+    OBS_STATE_MASK,
+    reward_key,
+)
 
 __all__ = [
     "HEIGHTMAP_SHAPE",

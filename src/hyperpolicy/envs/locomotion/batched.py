@@ -2,7 +2,7 @@
 
 Shapes: N envs, P robots in the pool (P may exceed N), L limbs, J joint slots, A = L * J.
 
-- Observations are a dict batch with the keys of :mod:`hyperpolicy.envs.locomotion.keys`, each with a
+- Observations are a dict batch with the keys of :mod:`hyperpolicy.keys`, each with a
   leading N (``proprioceptive`` (N, L, S), ``action_mask`` (N, A), ...); padding is marked by the masks.
 - Same-step auto-reset: when env i terminates or is truncated, ``step`` returns the first observation
   of its next episode in ``obs`` and the true last observation of the finished episode in
@@ -32,7 +32,9 @@ import mujoco
 import numpy as np
 
 from hyperpolicy.envs.locomotion.env import RobotAssets, RobotSim, load_robot
-from hyperpolicy.envs.locomotion.keys import (
+from hyperpolicy.envs.locomotion.tasks import LocomotionConfig, get_task, make_config
+from hyperpolicy.envs.locomotion.terrain import HEIGHTMAP_SIZE, heightmap_offsets
+from hyperpolicy.keys import (
     OBS_ACTION_MASK,
     OBS_CONTEXT,
     OBS_HEIGHTMAP,
@@ -41,8 +43,6 @@ from hyperpolicy.envs.locomotion.keys import (
     OBS_STATE_MASK,
     reward_key,
 )
-from hyperpolicy.envs.locomotion.tasks import LocomotionConfig, get_task, make_config
-from hyperpolicy.envs.locomotion.terrain import HEIGHTMAP_SIZE, heightmap_offsets
 from hyperpolicy.morphology.features import ContextBounds, check_padding, context_dim, state_dim
 from hyperpolicy.morphology.tree import Morphology
 

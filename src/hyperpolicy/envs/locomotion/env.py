@@ -2,7 +2,7 @@
 
 Shapes: L limbs (padded to ``max_limbs``), J joint slots, S state width, C context width, A = L * J.
 
-Observation (a dict; keys are the constants in :mod:`hyperpolicy.envs.locomotion.keys`)::
+Observation (a dict; keys are the constants in :mod:`hyperpolicy.keys`)::
 
     proprioceptive (L, S) float32   per-limb state (FeatureExtractor.state), zero where padded
     context        (L, C) float32   morphology context, scaled to [-1, 1] with ContextBounds if given
@@ -28,7 +28,10 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-from hyperpolicy.envs.locomotion.keys import (
+from hyperpolicy.envs.locomotion.scene import build_scene, state_sensor_slice
+from hyperpolicy.envs.locomotion.tasks import LocomotionConfig, LocomotionTask, get_task, make_config
+from hyperpolicy.envs.locomotion.terrain import HEIGHTMAP_SIZE, Terrain, heightmap_offsets
+from hyperpolicy.keys import (
     OBS_ACTION_MASK,
     OBS_CONTEXT,
     OBS_HEIGHTMAP,
@@ -37,9 +40,6 @@ from hyperpolicy.envs.locomotion.keys import (
     OBS_STATE_MASK,
     reward_key,
 )
-from hyperpolicy.envs.locomotion.scene import build_scene, state_sensor_slice
-from hyperpolicy.envs.locomotion.tasks import LocomotionConfig, LocomotionTask, get_task, make_config
-from hyperpolicy.envs.locomotion.terrain import HEIGHTMAP_SIZE, Terrain, heightmap_offsets
 from hyperpolicy.morphology.features import ContextBounds, FeatureExtractor, check_padding
 from hyperpolicy.morphology.mjcf import from_mjcf
 from hyperpolicy.morphology.tree import Morphology

@@ -6,7 +6,7 @@ the scripted experts in ``metaworld.policies`` work on them. Images come from ou
 ``mujoco.Renderer`` (not Gymnasium's), so the fast render settings are applied before the GL context
 exists, frames from the corner cameras are turned upright, and the renderer is closed explicitly.
 
-Observations are dicts keyed by the constants in :mod:`hyperpolicy.data.keys`::
+Observations are dicts keyed by the constants in :mod:`hyperpolicy.keys`::
 
     observation.images.<camera>    (H, W, 3) uint8, upright
     observation.state              (4,) float32: end-effector xyz, gripper opening
@@ -24,7 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from hyperpolicy.data import keys
+from hyperpolicy import keys
 from hyperpolicy.envs.manipulation.instructions import INSTRUCTIONS, instruction, paraphrases
 from hyperpolicy.utils.config import config_from_dict
 from hyperpolicy.utils.gl import RenderUnavailable, ensure_gl_backend, fast_render_settings

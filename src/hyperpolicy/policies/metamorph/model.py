@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT
+from hyperpolicy.keys import OBS_CONTEXT
 from hyperpolicy.nn.hyper import HyperHead, ParamSpec
 from hyperpolicy.nn.transformer import TransformerEncoder
 from hyperpolicy.policies.base import ActorCritic, Batch, LimbNetwork, PolicyConfig, mlp, token_inputs

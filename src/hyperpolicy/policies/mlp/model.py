@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import torch
 
-from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_LIMB_MASK, OBS_PROPRIO
+from hyperpolicy.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_LIMB_MASK, OBS_PROPRIO
 from hyperpolicy.policies.base import ActorCritic, Batch, LimbNetwork, PolicyConfig, mlp
 
 

@@ -1,11 +1,21 @@
-"""Batch and dataset keys shared by datasets, environments and policies.
+"""The shared vocabulary: batch, dataset and observation keys used by every floor of the package.
 
-The names follow LeRobot's conventions so a dataset written here reads like any LeRobot v3.0 dataset.
-Import the constants instead of spelling the strings: a typo then fails at import time, not silently
-at the first batch.
+This module is the ground floor: it imports nothing from ``hyperpolicy``, so environments, datasets,
+policies and trainers can all import it without pointing an import arrow upwards. Import the
+constants instead of spelling the strings: a typo then fails at import time, not silently at the
+first batch.
+
+Two groups of names live here:
+
+- manipulation datasets and batches, named after LeRobot's conventions so that a dataset written
+  here reads like any LeRobot v3.0 dataset;
+- locomotion observations, per robot (the batched env adds a leading N): L limbs, J joint slots,
+  S state, C context.
 """
 
 from __future__ import annotations
+
+# ---- manipulation datasets and batches (LeRobot v3.0) ----
 
 # Per-frame features (columns of the data parquet files and keys of a batch).
 OBS_STATE = "observation.state"  # (B, S) proprioception: end-effector position + gripper
@@ -45,3 +55,22 @@ def context_key(key: str) -> str:
 
 def is_image_key(key: str) -> bool:
     return key.startswith(OBS_IMAGES + ".")
+
+
+# ---- locomotion observations (shared by the envs, policies, trainers and teacher datasets) ----
+
+OBS_PROPRIO = "proprioceptive"  # (L, S) float32 per-limb state
+OBS_CONTEXT = "context"  # (L, C) float32 morphology context (scaled to [-1, 1] with ContextBounds)
+OBS_LIMB_MASK = "limb_mask"  # (L,) bool real limbs
+OBS_STATE_MASK = "state_mask"  # (L, S) bool state elements that carry data
+OBS_ACTION_MASK = "action_mask"  # (L * J,) bool action slots that drive a motor
+OBS_HEIGHTMAP = "heightmap"  # (1410,) float32 terrain heights around the torso (VT, obstacles)
+
+OBS_KEYS = (OBS_PROPRIO, OBS_CONTEXT, OBS_LIMB_MASK, OBS_STATE_MASK, OBS_ACTION_MASK, OBS_HEIGHTMAP)
+
+REWARD_PREFIX = "reward/"
+
+
+def reward_key(term: str) -> str:
+    """``reward/<term>``: the info key of one reward term."""
+    return REWARD_PREFIX + term
