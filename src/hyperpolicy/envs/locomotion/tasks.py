@@ -178,8 +178,13 @@ class ObstaclesConfig(LocomotionConfig):
         super().__post_init__()
         _positive(self, "num_obstacles", "obstacle_height", "arena_width", "grid_resolution")
         _range("obstacle_half_size", self.obstacle_half_size)
-        if not self.arena_x[0] < -self.clear_radius and self.arena_x[1] > self.clear_radius:
-            raise ValueError(f"config field 'arena_x': must contain the clear zone, got {self.arena_x!r}")
+        if self.clear_radius < 0:
+            raise ValueError(f"config field 'clear_radius': must be >= 0, got {self.clear_radius!r}")
+        if len(self.arena_x) != 2 or not self.arena_x[0] < -self.clear_radius < self.clear_radius < self.arena_x[1]:
+            raise ValueError(
+                f"config field 'arena_x': must contain the clear zone [-{self.clear_radius}, {self.clear_radius}] "
+                f"(clear_radius) around the start, got {self.arena_x!r}"
+            )
 
 
 # ---------------------------------------------------------------------------------------------------
