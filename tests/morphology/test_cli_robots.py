@@ -85,3 +85,31 @@ def test_render_png(gen_set, tmp_path):
     r, g, b = pixels[..., 0], pixels[..., 1], pixels[..., 2]
     robot = (r > 100) & (r > g + 20) & (g > b)  # the robot's orange material (.7 .5 .3)
     assert robot.mean() > 0.01, f"robot covers only {robot.mean():.2%} of the picture"
+
+
+@pytest.mark.parametrize("option,value", [("--width", "0"), ("--width", "-5"), ("--height", "0")])
+def test_render_refuses_empty_sizes_naming_the_option(gen_set, tmp_path, option, value):
+    f = next((gen_set / "xml").glob("*.xml"))
+    out = tmp_path / "robot.png"
+    with pytest.raises(CLIError, match=f"{option} must be a positive number of pixels, got {value}"):
+        run("render", str(f), "--out", str(out), option, value)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.render
+def test_render_refuses_sizes_beyond_the_gl_limit(gen_set, tmp_path):
+    from hyperpolicy.utils.gl import RenderUnavailable, ensure_gl_backend, max_offscreen_size
+
+    try:
+        ensure_gl_backend()
+        limit = max_offscreen_size()
+    except RenderUnavailable as e:
+        pytest.skip(f"no offscreen GL backend: {e}")
+    f = next((gen_set / "xml").glob("*.xml"))
+    out = tmp_path / "robot.png"
+    with pytest.raises(CLIError, match=f"--height {limit + 1} exceeds the offscreen GL limit of {limit}"):
+        run("render", str(f), "--out", str(out), "--width", "16", "--height", str(limit + 1))
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ValueError, match="width"):
+        robots_cli.render_png(load_robot_set(gen_set)[0], out, width=limit + 1, height=16)
+    assert list(tmp_path.iterdir()) == []

@@ -50,8 +50,8 @@ def register(subparsers) -> None:
     p = sub.add_parser("render", help="render a robot standing on a floor to PNG (offscreen)")
     p.add_argument("path", help="an MJCF file")
     p.add_argument("--out", required=True, help="PNG file")
-    p.add_argument("--width", type=int, default=480)
-    p.add_argument("--height", type=int, default=360)
+    p.add_argument("--width", type=int, default=480, help="image width in pixels (1 to the GL limit)")
+    p.add_argument("--height", type=int, default=360, help="image height in pixels (1 to the GL limit)")
     p.set_defaults(func=cmd_render)
 
 
@@ -216,11 +216,17 @@ def cmd_check(args) -> int:
 
 
 def render_png(morph, out: str | Path, width: int = 480, height: int = 360) -> Path:
-    """Render ``morph`` standing on a floor (lowest point touching it) from the side to a PNG file."""
-    from hyperpolicy.utils.gl import ensure_gl_backend, fast_render_settings
+    """Render ``morph`` standing on a floor (lowest point touching it) from the side to a PNG file.
+
+    ``width`` and ``height`` must be in [1, the GL backend's offscreen limit] (ValueError otherwise);
+    nothing is written unless the whole image renders.
+    """
+    from hyperpolicy.utils.gl import check_image_size, ensure_gl_backend, fast_render_settings
 
     ensure_gl_backend()
+    check_image_size(width, height)
     import mujoco
+    from PIL import Image
 
     from hyperpolicy.morphology import to_mjcf
     from hyperpolicy.morphology.design import place_on_floor
@@ -252,35 +258,25 @@ def render_png(morph, out: str | Path, width: int = 480, height: int = 360) -> P
         renderer.close()
     out = Path(out)
     with atomic_path(out) as tmp:
-        tmp.write_bytes(_png_bytes(pixels))
+        Image.fromarray(np.ascontiguousarray(pixels)).save(tmp, format="PNG")
     return out
-
-
-def _png_bytes(pixels: np.ndarray) -> bytes:
-    """Encode an (H, W, 3) uint8 image as PNG with the standard library only."""
-    import struct
-    import zlib
-
-    h, w, _ = pixels.shape
-    raw = b"".join(b"\x00" + pixels[y].tobytes() for y in range(h))
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
 
 
 def cmd_render(args) -> int:
     from hyperpolicy.morphology.design import load_robot
-    from hyperpolicy.utils.gl import RenderUnavailable
+    from hyperpolicy.utils.gl import RenderUnavailable, check_image_size, ensure_gl_backend
 
+    for name, v in (("--width", args.width), ("--height", args.height)):
+        if v < 1:
+            raise CLIError(f"{name} must be a positive number of pixels, got {v}")
     path = Path(args.path)
     if not path.is_file():
         raise CLIError(f"{path}: no such MJCF file")
     try:
+        ensure_gl_backend()
+        check_image_size(args.width, args.height, names=("--width", "--height"))
         out = render_png(load_robot(path), args.out, args.width, args.height)
-    except RenderUnavailable as e:
+    except (RenderUnavailable, ValueError) as e:
         raise CLIError(str(e)) from e
     print(f"wrote {out}")
     return 0

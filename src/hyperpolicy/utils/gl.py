@@ -73,3 +73,42 @@ def fast_render_settings(model) -> None:
     model.vis.quality.offsamples = 0
     model.mat_reflectance[:] = 0.0
     model.light_castshadow[:] = 0
+
+
+_MAX_OFFSCREEN: int | None = None
+
+
+def max_offscreen_size() -> int:
+    """The largest offscreen image side (pixels) the GL backend can render: the smaller of
+    ``GL_MAX_RENDERBUFFER_SIZE`` and ``GL_MAX_VIEWPORT_DIMS``, which bound the framebuffer that
+    ``mujoco.Renderer`` allocates (a larger side fails with "Offscreen framebuffer is not complete").
+    Queried once from a 1x1 context; call after :func:`ensure_gl_backend`."""
+    global _MAX_OFFSCREEN
+    if _MAX_OFFSCREEN is None:
+        from mujoco import gl_context
+
+        try:
+            ctx = gl_context.GLContext(1, 1)
+            ctx.make_current()
+            try:
+                from OpenGL import GL
+
+                sizes = [int(GL.glGetIntegerv(GL.GL_MAX_RENDERBUFFER_SIZE))]
+                sizes += [int(v) for v in GL.glGetIntegerv(GL.GL_MAX_VIEWPORT_DIMS)]
+            finally:
+                ctx.free()
+        except Exception as e:  # no display, broken driver
+            raise RenderUnavailable(f"cannot open an offscreen GL context ({type(e).__name__}: {e})") from e
+        _MAX_OFFSCREEN = min(sizes)
+    return _MAX_OFFSCREEN
+
+
+def check_image_size(width: int, height: int, names: tuple[str, str] = ("width", "height")) -> None:
+    """Raise ValueError naming the offending option unless both sides are in [1, max_offscreen_size()]."""
+    for name, v in zip(names, (width, height)):
+        if isinstance(v, bool) or not hasattr(v, "__index__") or v < 1:
+            raise ValueError(f"{name} must be a positive number of pixels, got {v!r}")
+    limit = max_offscreen_size()
+    for name, v in zip(names, (width, height)):
+        if v > limit:
+            raise ValueError(f"{name} {v} exceeds the offscreen GL limit of {limit} pixels on this machine")
