@@ -116,8 +116,8 @@ def test_absolute_positions_separate_symmetric_limbs(unimal_dir, unimal_files):
 def test_absolute_positions_compose_frames():
     xml = """<mujoco><worldbody><body name="t" pos="0 0 1"><freejoint/><geom type="sphere" size="0.1"/>
       <body name="a" pos="1 0 0" quat="0.70710678 0 0 0.70710678"><geom type="sphere" size="0.1"/>
-        <body name="b" pos="1 0 0"><geom type="sphere" size="0.1"/></body></body></body>
-      </worldbody></mujoco>"""
+        <body name="b" pos="1 0 0"><joint name="j" axis="0 1 0"/><geom type="sphere" size="0.1"/></body></body></body>
+      </worldbody><actuator><motor joint="j" gear="1"/></actuator></mujoco>"""
     pos = absolute_positions(from_mjcf(xml))
     np.testing.assert_allclose(pos, [[0, 0, 0], [1, 0, 0], [1, 1, 0]], atol=1e-7)
 

@@ -77,8 +77,12 @@ def _quat_to_mat(q) -> np.ndarray:
 
 
 def check_padding(morph: Morphology, max_limbs: int, max_joints: int) -> None:
-    """Raise :class:`MorphologyError` if ``morph`` does not fit the padding size."""
+    """Raise :class:`MorphologyError` if ``morph`` does not fit the padding size or has no motor to
+    control (every env, student and export checks its robots here)."""
     source = morph.metadata.get("source", morph.name)
+    if morph.num_actuators == 0:
+        raise MorphologyError(source, "the robot has no motors; a policy needs at least one actuated "
+                              "hinge joint to control")
     if morph.num_limbs > max_limbs:
         raise MorphologyError(source, f"too many limbs: {morph.num_limbs} (torso included) exceeds the "
                               f"padding size max_limbs={max_limbs}")

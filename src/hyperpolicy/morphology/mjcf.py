@@ -48,6 +48,9 @@ def _read_source(src: str | os.PathLike) -> tuple[str, str | None, str]:
     """Return (source label, path or None, xml text). Strings that look like XML are XML."""
     if isinstance(src, os.PathLike) or (isinstance(src, str) and not src.lstrip().startswith("<")):
         path = str(src)
+        if os.path.isdir(path):
+            raise MorphologyError(path, "is a directory, expected an MJCF file (a robot set's robots are "
+                                  "in its xml/ folder; load a set with load_robot_set)")
         if not os.path.isfile(path):
             raise MorphologyError(path, "file not found")
         try:
@@ -56,6 +59,47 @@ def _read_source(src: str | os.PathLike) -> tuple[str, str | None, str]:
             raise MorphologyError(path, f"cannot read file: {e}") from e
         return path, path, text
     return "<string>", None, str(src)
+
+
+def _finite(source: str, element: str, attribute: str, values, body: str | None = None) -> None:
+    """Refuse NaN or infinite values of ``element``'s ``attribute`` (MuJoCo accepts them and the
+    simulation then produces NaN observations)."""
+    a = np.asarray(values, dtype=np.float64)
+    if not np.isfinite(a).all():
+        shown = " ".join(f"{v:g}" for v in a.ravel())
+        raise MorphologyError(source, f"{element}: {attribute}=\"{shown}\" is not finite (NaN or inf); every "
+                              "number of a robot must be finite", body=body)
+
+
+# attributes whose values are names, not numbers (a body may be called "inf")
+_NAME_ATTRIBUTES = {"name", "class", "childclass", "joint", "joint1", "joint2", "body", "body1", "body2", "geom",
+                    "geom1", "geom2", "site", "tendon", "material", "mesh", "texture", "hfield", "file", "target",
+                    "model", "prefix", "actuator", "objname", "refname", "slidersite", "cranksite"}
+
+
+def _check_xml_numbers(source: str, text: str) -> None:
+    """Refuse NaN or infinite numbers written in the XML, naming the element and attribute as written
+    (before MuJoCo, which accepts most of them or fails later with a message about the simulation)."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError:
+        return  # MuJoCo's parser reports malformed XML with its position
+    bodies = {child: el.get("name") for el in root.iter() if el.tag == "body" for child in el}
+    for el in root.iter():
+        for attr, value in el.attrib.items():
+            if attr in _NAME_ATTRIBUTES:
+                continue
+            tokens = value.split()
+            try:
+                numbers = [float(t) for t in tokens]
+            except ValueError:
+                continue  # not a numeric attribute
+            if all(math.isfinite(x) for x in numbers):
+                continue
+            label = f"<{el.tag} name=\"{el.get('name')}\">" if el.get("name") else f"<{el.tag}>"
+            body = el.get("name") if el.tag == "body" else bodies.get(el)
+            raise MorphologyError(source, f"{label}: {attr}=\"{value}\" is not finite (NaN or inf); every "
+                                  "number of a robot must be finite", body=body)
 
 
 def _spec_bodies(spec: mujoco.MjSpec) -> list:
@@ -76,9 +120,11 @@ def from_mjcf(src: str | os.PathLike, name: str | None = None) -> Morphology:
 
     The robot is the single top-level body of the worldbody that has joints (static top-level
     bodies such as walls are ignored). Raises :class:`MorphologyError` naming the file, the body
-    and the reason for anything the tree cannot represent.
+    and the reason for anything the tree cannot represent: among others a directory instead of a
+    file, a NaN or infinite number (naming the element and attribute), and a robot with no motors.
     """
     source, path, text = _read_source(src)
+    _check_xml_numbers(source, text)
     try:
         spec = mujoco.MjSpec.from_file(path) if path else mujoco.MjSpec.from_string(text)
     except Exception as e:  # mujoco raises ValueError with the XML parser's message
@@ -144,6 +190,10 @@ def from_mjcf(src: str | os.PathLike, name: str | None = None) -> Morphology:
         if int(model.jnt_bodyid[target]) not in index_of:
             raise MorphologyError(source, f"actuator '{aname}' drives joint '{jname(target)}' outside "
                                   "the robot")
+        abody = bname(int(model.jnt_bodyid[target]))
+        _finite(source, f"actuator '{aname}'", "gear", model.actuator_gear[a, :1], abody)  # joints read gear[0]
+        if model.actuator_ctrllimited[a]:
+            _finite(source, f"actuator '{aname}'", "ctrlrange", model.actuator_ctrlrange[a], abody)
         joint_actuator[target] = a
 
     # ---- limbs ----------------------------------------------------------------------------------
@@ -153,9 +203,20 @@ def from_mjcf(src: str | os.PathLike, name: str | None = None) -> Morphology:
         body_label = bname(b)
         sbody = spec_bodies[b]
         joints: list[Joint] = []
+        _finite(source, f"body '{body_label}'", "pos", model.body_pos[b], body_label)
+        _finite(source, f"body '{body_label}'", "quat", model.body_quat[b], body_label)
+        for attr, values in (("mass", model.body_mass[b]), ("inertial pos", model.body_ipos[b]),
+                             ("inertial quat", model.body_iquat[b]), ("diaginertia", model.body_inertia[b])):
+            _finite(source, f"body '{body_label}'", attr, values, body_label)
         for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]):
             jtype = _JOINT_TYPE_NAMES[int(model.jnt_type[j])]
             dof = model.jnt_dofadr[j]
+            for attr, values in (("axis", model.jnt_axis[j]), ("pos", model.jnt_pos[j]),
+                                 ("damping", model.dof_damping[dof]), ("stiffness", model.jnt_stiffness[j]),
+                                 ("armature", model.dof_armature[dof])):
+                _finite(source, f"joint '{jname(j)}'", attr, values, body_label)
+            if model.jnt_limited[j]:
+                _finite(source, f"joint '{jname(j)}'", "range", model.jnt_range[j], body_label)
             if b == root:
                 if jtype == "ball":
                     raise MorphologyError(source, f"joint '{jname(j)}' is a ball joint; the torso "
@@ -195,6 +256,9 @@ def from_mjcf(src: str | os.PathLike, name: str | None = None) -> Morphology:
                 raise MorphologyError(source, f"geom '{gname}' has type "
                                       f"{mujoco.mjtGeom(int(model.geom_type[g])).name}; supported types "
                                       f"are {', '.join(GEOM_TYPES)}", body=body_label)
+            for attr, values in (("size", model.geom_size[g]), ("pos", model.geom_pos[g]),
+                                 ("quat", model.geom_quat[g]), ("friction", model.geom_friction[g])):
+                _finite(source, f"geom '{gname}'", attr, values, body_label)
             nsize = {"sphere": 1, "capsule": 2, "cylinder": 2}.get(gtype, 3)
             geom = Geom(name=gname, type=gtype, size=_tuple(model.geom_size[g], nsize),
                         pos=_tuple(model.geom_pos[g]), quat=_tuple(model.geom_quat[g]),
@@ -203,7 +267,9 @@ def from_mjcf(src: str | os.PathLike, name: str | None = None) -> Morphology:
             density = 1000.0
             if sg is not None:
                 density = float(sg.density)
-                if not math.isnan(float(sg.mass)):
+                _finite(source, f"geom '{gname}'", "density", density, body_label)
+                if not math.isnan(float(sg.mass)):  # NaN: mass not given
+                    _finite(source, f"geom '{gname}'", "mass", float(sg.mass), body_label)
                     density = float(sg.mass) / geom.volume
             geoms.append(Geom(**{**geom.__dict__, "density": density}))
         if not geoms:
@@ -224,6 +290,10 @@ def from_mjcf(src: str | os.PathLike, name: str | None = None) -> Morphology:
                               iquat=_tuple(model.body_iquat[b]), inertia=_tuple(model.body_inertia[b])),
             explicit_inertial=explicit,
         ))
+
+    if not joint_actuator:
+        raise MorphologyError(source, "the robot has no motors (no <motor> drives a joint of it); a "
+                              "policy needs at least one actuated hinge joint to control", body=bname(root))
 
     types = {rj.type for rj in root_joints}
     if "free" in types:

@@ -91,6 +91,8 @@ def problems(morph: Morphology, config: DesignConfig, max_bodies: int | None = N
         out.append(f"{morph.num_actuators} motors exceed the limit of {config.max_motors}")
     if any(not limb.joints for limb in morph.limbs[1:]):
         out.append("a limb has no joint")
+    if morph.num_actuators == 0:
+        out.append("no motors")
     hits = self_intersections(morph, config.overlap_tol)
     if hits:
         out.append("self-intersection: " + ", ".join(f"{a}/{b} ({gap:+.3f} m)" for a, b, gap in hits[:4]))
