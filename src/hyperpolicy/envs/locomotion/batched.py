@@ -315,10 +315,19 @@ class _SlotGroup:
             self._reset_slot(k)
 
 
-def _worker_main(conn, shm_name: str, spec, morphs, task, config, bounds, slots, fixed_robots) -> None:
-    shm = shared_memory.SharedMemory(name=shm_name)
+def _worker_main(conn) -> None:
+    """A worker process: receives its slots, robots and the shared-memory name as the first message
+    (not as process arguments: spawn writes those into a pipe that the parent blocks on forever when the
+    child dies before reading them, e.g. in a script without an ``if __name__ == "__main__":`` guard)."""
     try:
-        group = _SlotGroup(morphs, task, config, bounds, slots, _views(shm.buf, spec), fixed_robots)
+        cmd, init = conn.recv()
+    except (EOFError, KeyboardInterrupt):
+        return
+    shm = shared_memory.SharedMemory(name=init["shm_name"])
+    group = None
+    try:
+        group = _SlotGroup(init["morphs"], init["task"], init["config"], init["bounds"], init["slots"],
+                           _views(shm.buf, init["spec"]), init["fixed_robots"])
         conn.send(("ok", None))
         while True:
             cmd, arg = conn.recv()
@@ -340,11 +349,18 @@ def _worker_main(conn, shm_name: str, spec, morphs, task, config, bounds, slots,
                 conn.send(("ok", None))
             except Exception:
                 conn.send(("error", traceback.format_exc()))
-    except (EOFError, KeyboardInterrupt):
+    except (EOFError, BrokenPipeError, KeyboardInterrupt):
         pass
+    except Exception:  # building the slot group failed: report it instead of dying silently
+        with contextlib.suppress(OSError):
+            conn.send(("error", traceback.format_exc()))
     finally:
         del group
         shm.close()
+
+
+class WorkerError(RuntimeError):
+    """A worker process of :class:`BatchedLocomotionEnv` failed or died."""
 
 
 class BatchedLocomotionEnv:
@@ -414,28 +430,16 @@ class BatchedLocomotionEnv:
             ctx = mp.get_context(start_method)
             parts = np.array_split(np.arange(num_envs), self.num_workers)
             try:
-                for part in parts:
+                for _ in parts:  # start them all first: their start-up (imports) overlaps
                     parent, child = ctx.Pipe()
-                    p = ctx.Process(
-                        target=_worker_main,
-                        daemon=True,
-                        args=(
-                            child,
-                            self._shm.name,
-                            self._spec,
-                            self.morphs,
-                            task,
-                            self.config,
-                            context_bounds,
-                            part.tolist(),
-                            fixed_robots,
-                        ),
-                    )
+                    p = ctx.Process(target=_worker_main, daemon=True, args=(child,))
                     p.start()
-                    child.close()
+                    child.close()  # the worker holds the only other end: its death breaks the pipe
                     self._procs.append(p)
                     self._conns.append(parent)
-                self._gather()
+                init = dict(shm_name=self._shm.name, spec=self._spec, morphs=self.morphs, task=task,
+                            config=self.config, bounds=context_bounds, fixed_robots=fixed_robots)
+                self._broadcast("init", [{**init, "slots": part.tolist()} for part in parts])
             except BaseException:
                 self.close()
                 raise
@@ -443,25 +447,38 @@ class BatchedLocomotionEnv:
 
     # ---- worker plumbing ------------------------------------------------------------------------
     def _gather(self) -> list:
+        """One reply per worker; raises :class:`WorkerError` if any failed or died (polling, so a dead
+        worker never leaves the parent waiting)."""
         errors, replies = [], []
         for i, c in enumerate(self._conns):
+            msg = None
             try:
-                while not c.poll(1.0):  # a worker that died before answering must not hang us
+                while not c.poll(0.2):
                     if not self._procs[i].is_alive():
                         raise EOFError
                 status, msg = c.recv()
-            except EOFError:
-                status, msg = "error", f"worker {i} exited (exit code {self._procs[i].exitcode})"
+            except (EOFError, OSError):
+                status = "dead"
+            if status == "dead":
+                self._procs[i].join(timeout=1)
+                msg = f"worker {i} (pid {self._procs[i].pid}) exited with code {self._procs[i].exitcode}"
             if status != "ok":
                 errors.append(msg)
             replies.append(msg)
         if errors:
-            raise RuntimeError("locomotion worker failed:\n" + "\n".join(errors))
+            hint = ""
+            if any(p.exitcode is not None for p in self._procs):
+                hint = ("\n(worker processes are started with 'spawn': a script that creates the env, or calls "
+                        "run_episodes/evaluate_student, must guard its entry point with "
+                        "`if __name__ == \"__main__\":`; or pass num_workers=0)")
+            raise WorkerError("locomotion worker failed:\n" + "\n".join(errors) + hint)
         return replies
 
     def _broadcast(self, cmd: str, args: Sequence | None = None) -> list:
         for i, c in enumerate(self._conns):
-            c.send((cmd, args[i] if args is not None else None))
+            # a dead worker's pipe is broken; _gather then reports which worker died and how
+            with contextlib.suppress(BrokenPipeError, ConnectionResetError, OSError):
+                c.send((cmd, args[i] if args is not None else None))
         return self._gather()
 
     # ---- API ------------------------------------------------------------------------------------
