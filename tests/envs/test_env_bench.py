@@ -54,4 +54,4 @@ def test_bench_env_writes_json_markdown_and_plot(tmp_path):
 def test_bench_env_reports_a_missing_robot_folder(tmp_path, capsys):
     rc = main(["bench", "env", "--robots", str(tmp_path), "--json", str(tmp_path / "x.json")])
     assert rc == 2
-    assert "no *.xml robots" in capsys.readouterr().err
+    assert f"--robots {tmp_path}: no robot MJCF files" in capsys.readouterr().err

@@ -9,7 +9,7 @@ import pytest
 
 from hyperpolicy.cli import CLIError
 from hyperpolicy.cli import robots as robots_cli
-from hyperpolicy.morphology.design import load_robot_set
+from hyperpolicy.morphology.design import RobotSetError, load_robot_set
 
 
 def run(*argv: str) -> int:
@@ -61,7 +61,7 @@ def test_info(gen_set, capsys):
     f = next((gen_set / "xml").glob("*.xml"))
     assert run("info", str(f)) == 0
     assert "symmetric pairs" in capsys.readouterr().out
-    with pytest.raises(CLIError):
+    with pytest.raises(RobotSetError, match="nope.xml: no such file or directory"):
         run("info", str(gen_set / "nope.xml"))
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import glob
 import os
 import platform
 import shlex
@@ -118,10 +117,9 @@ def measure_raw(robots: list[str], task: str, num_envs: int, seconds: float, see
 
 def run_bench(args: argparse.Namespace) -> dict:
     from hyperpolicy.envs.locomotion.batched import default_num_workers
+    from hyperpolicy.morphology.design.robotset import robot_files
 
-    robots = sorted(glob.glob(os.path.join(args.robots, "*.xml")))
-    if not robots:
-        raise FileNotFoundError(f"{args.robots}: no *.xml robots found")
+    robots = robot_files(args.robots)
     workers = [int(w) for w in str(args.workers).split(",")]
     results = {}
     for task in args.task.split(","):
@@ -249,7 +247,7 @@ def register(bench_subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--task", default="flat", help="task name, or several separated by commas")
-    p.add_argument("--robots", required=True, help="folder of robot MJCF files (*.xml)")
+    p.add_argument("--robots", required=True, help="robot set dir (xml/ + metadata/), folder of XMLs or a file")
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument(
         "--seconds", type=float, default=20.0, help="measurement time per mode and for raw physics"

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from hyperpolicy.cli import CLIError
-from hyperpolicy.cli.train import _json_arg, robot_files
+from hyperpolicy.cli.train import _json_arg
 
 
 def register(sub) -> None:
@@ -21,7 +21,8 @@ def register(sub) -> None:
     from hyperpolicy.distill.students import STUDENTS
 
     p = sub.add_parser("pd", help="policy-distillation robots: the training robots + 1-3-mutation variants")
-    p.add_argument("--robots", required=True, help="training robot set (DIR/xml/*.xml)")
+    p.add_argument("--robots", required=True, help="training robots: robot set dir (xml/ + metadata/), folder of "
+                                                   "XMLs or a file")
     p.add_argument("--variants-per-robot", type=int, default=9)
     p.add_argument("--no-originals", action="store_true", help="leave the training robots out")
     p.add_argument("--seed", type=int, default=0)
@@ -73,13 +74,13 @@ def register(sub) -> None:
 
 def pd_cmd(args) -> int:
     from hyperpolicy.distill.pd import PDConfig, make_pd_robots
-    from hyperpolicy.morphology.design import load_robot_set, write_robot_set
+    from hyperpolicy.morphology.design import load_robots, write_robot_set
 
     if Path(args.out).exists():
         raise CLIError(f"--out {args.out} already exists")
     cfg = PDConfig(variants_per_robot=args.variants_per_robot, include_originals=not args.no_originals,
                    seed=args.seed)
-    train = load_robot_set(args.robots)
+    train = load_robots(args.robots)
     robots, log = make_pd_robots(train, cfg)
     write_robot_set(args.out, robots, seed=args.seed,
                     provenance={"command": "pd", "source": str(args.robots), "config": cfg.__dict__, "mutants": log})
@@ -89,10 +90,12 @@ def pd_cmd(args) -> int:
 
 def collect_cmd(args) -> int:
     from hyperpolicy.distill.collect import collect
+    from hyperpolicy.morphology.design.robotset import robot_files
     from hyperpolicy.rl.evaluate import load_run
 
+    robots = robot_files(args.robots)
     teacher = load_run(args.teacher)
-    collect(teacher, robot_files(args.robots), args.transitions_per_robot, args.out,
+    collect(teacher, robots, args.transitions_per_robot, args.out,
             envs_per_robot=args.envs_per_robot, robots_per_batch=args.robots_per_batch, seed=args.seed,
             deterministic=args.deterministic, resume=args.resume, progress=not args.no_progress)
     return 0
@@ -113,10 +116,12 @@ def distill_cmd(args) -> int:
         for k in ("epochs", "batch_size"):
             if getattr(args, k) is not None:
                 d[k] = getattr(args, k)
+        from hyperpolicy.morphology.design.robotset import robot_files
+
         if args.eval_robots:
-            d["eval_robots"] = tuple(robot_files(args.eval_robots))
+            d["eval_robots"] = tuple(robot_files(args.eval_robots, "--eval-robots"))
         if args.heldout_robots:
-            d["heldout_robots"] = tuple(robot_files(args.heldout_robots))
+            d["heldout_robots"] = tuple(robot_files(args.heldout_robots, "--heldout-robots"))
         cfg = DistillConfig.from_dict({**d, **_json_arg(args.config, "--config")})
     distill(cfg, out, resume=args.resume)
     if dist_info()[0] == 0:

@@ -24,7 +24,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("mutate", help="K mutated variants (1-3 mutations each) of every robot of a set")
-    p.add_argument("--robots", required=True, help="input robot-set directory")
+    p.add_argument("--robots", required=True, help="input robots: robot set, folder of XMLs or a file")
     p.add_argument("--k", type=int, required=True, help="mutants per robot")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
@@ -39,7 +39,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_variants)
 
     p = sub.add_parser("info", help="tree, degrees of freedom and feature summary of a robot or set")
-    p.add_argument("path", help="an MJCF file or a robot-set directory")
+    p.add_argument("path", help="an MJCF file, a folder of XMLs or a robot-set directory")
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("check", help="refuse overlapping train/test robot sets")
@@ -76,12 +76,10 @@ def _check_out(out: str) -> Path:
     return path
 
 
-def _load(path: str):
-    from hyperpolicy.morphology.design import load_robot_set
+def _load(path: str, option: str = "--robots"):
+    from hyperpolicy.morphology.design import load_robots
 
-    if not Path(path).is_dir():
-        raise CLIError(f"{path}: not a directory (expected a robot set with xml/ and metadata/)")
-    return load_robot_set(path)
+    return load_robots(path, option)
 
 
 def cmd_generate(args) -> int:
@@ -173,15 +171,10 @@ def _feature_summary(robots) -> list[str]:
 
 def cmd_info(args) -> int:
     from hyperpolicy.morphology import MorphologyError
-    from hyperpolicy.morphology.design import load_robot, load_robot_set, symmetric_groups
+    from hyperpolicy.morphology.design import symmetric_groups
 
     path = Path(args.path)
-    if path.is_dir():
-        robots = load_robot_set(path)
-    elif path.is_file():
-        robots = [load_robot(path)]
-    else:
-        raise CLIError(f"{path}: no such file or directory")
+    robots = _load(args.path, "")
     for robot in robots[:1] if len(robots) > 1 else robots:
         print(robot.tree_str())
         try:

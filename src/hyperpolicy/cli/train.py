@@ -6,18 +6,7 @@ import json
 from pathlib import Path
 
 from hyperpolicy.cli import CLIError
-
-
-def robot_files(path: str | Path) -> list[str]:
-    """Robot MJCF files of a robot set (``DIR/xml/*.xml``), a folder of XMLs, or one file."""
-    p = Path(path)
-    if p.is_file():
-        return [str(p)]
-    for d in (p / "xml", p):
-        files = sorted(d.glob("*.xml")) if d.is_dir() else []
-        if files:
-            return [str(f) for f in files]
-    raise CLIError(f"{p}: no robot MJCF files (expected DIR/xml/*.xml, DIR/*.xml or a file)")
+from hyperpolicy.cli.options import positive_int
 
 
 def _json_arg(text: str | None, what: str) -> dict:
@@ -62,7 +51,7 @@ def register(sub) -> None:
     e = sub.add_parser("eval", help="evaluate a trained run per robot")
     e.add_argument("--run", required=True)
     e.add_argument("--robots", required=True)
-    e.add_argument("--episodes", type=int, default=2)
+    e.add_argument("--episodes", type=positive_int, default=2, help="episodes per robot (>= 1)")
     e.add_argument("--deterministic", action="store_true", help="use the action mean")
     e.add_argument("--task", default=None, help="evaluate on another task than the run's")
     e.add_argument("--json", default=None, help="write the results here")
@@ -99,6 +88,8 @@ def train_cmd(args) -> int:
                  "target_kl": args.target_kl}
         ppo = {**base, **{k: v for k, v in flags.items() if v is not None},
                **_json_arg(args.ppo_config, "--ppo-config")}
+        from hyperpolicy.morphology.design.robotset import robot_files
+
         cfg = TrainConfig(policy=args.policy, task=args.task, robots=tuple(robot_files(args.robots)),
                           seed=args.seed, preset=args.preset, policy_overrides=overrides,
                           task_overrides=_json_arg(args.task_config, "--task-config"),
@@ -109,9 +100,12 @@ def train_cmd(args) -> int:
 
 
 def eval_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_output_file
+    from hyperpolicy.morphology.design.robotset import robot_files
     from hyperpolicy.rl.evaluate import evaluate_policy, load_run
     from hyperpolicy.utils.io import atomic_write_json
 
+    check_output_file(args.json, "--json")  # before the evaluation, not after it
     run = load_run(args.run)
     robots = robot_files(args.robots)
     res = evaluate_policy(run, robots, episodes=args.episodes, deterministic=args.deterministic, task=args.task)

@@ -38,9 +38,12 @@ from hyperpolicy.morphology.design.mutations import (
 from hyperpolicy.morphology.design.robotset import (
     RobotSetError,
     check_disjoint,
+    is_robot_set,
     load_robot,
     load_robot_set,
+    load_robots,
     morphology_hash,
+    robot_files,
     write_robot_set,
 )
 from hyperpolicy.morphology.design.space import JOINT_RANGES_DEG, DesignConfig, VariantConfig
@@ -50,8 +53,9 @@ from hyperpolicy.morphology.design.variants import make_variants
 __all__ = [
     "JOINT_RANGES_DEG", "OPERATORS", "VARIANT_PARAMS", "DesignConfig", "DesignError", "RobotSetError",
     "VariantConfig", "check_disjoint", "com_lateral_offset", "delete_limb", "density", "dof", "gear",
-    "generate_robot", "generate_robots", "grow_limb", "infer_symmetric_pairs", "joint_angle",
-    "limb_params", "load_robot", "load_robot_set", "lowest_point", "make_variants", "mirror_problems",
-    "morphology_hash", "mutate", "place_on_floor", "problems", "self_intersections", "standing_check",
+    "generate_robot", "generate_robots", "grow_limb", "infer_symmetric_pairs", "is_robot_set", "joint_angle",
+    "limb_params", "load_robot", "load_robot_set", "load_robots", "lowest_point", "make_variants",
+    "mirror_problems", "morphology_hash", "mutate", "place_on_floor", "problems", "robot_files",
+    "self_intersections", "standing_check",
     "symmetric_groups", "write_robot_set",
 ]

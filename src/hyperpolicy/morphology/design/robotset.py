@@ -189,6 +189,42 @@ def load_robot_set(root: str | os.PathLike, verify: bool = True) -> list[Morphol
     return [load_robot(f) for f in files]
 
 
+def is_robot_set(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a robot-set directory (an ``xml/`` folder, usually with ``metadata/``)."""
+    return (Path(path) / "xml").is_dir()
+
+
+def robot_files(path: str | os.PathLike, option: str = "--robots") -> list[str]:
+    """The robot MJCF files that ``path`` names, sorted: every command's ``--robots`` means this.
+
+    ``path`` is a robot set (``DIR/xml/*.xml`` + ``DIR/metadata/``), a folder of ``*.xml`` files, or
+    one MJCF file. Raises :class:`RobotSetError` naming ``option`` (when given) and the path when it
+    names no robot.
+    """
+    p = Path(path)
+    label = f"{option} {p}" if option else str(p)
+    if p.is_file():
+        return [str(p)]
+    if not p.exists():
+        raise RobotSetError(f"{label}: no such file or directory")
+    if not p.is_dir():
+        raise RobotSetError(f"{label}: not a file or directory")
+    d = p / "xml" if is_robot_set(p) else p
+    files = sorted(d.glob("*.xml"))
+    if not files:
+        raise RobotSetError(f"{label}: no robot MJCF files (expected a robot set DIR/xml/*.xml, "
+                            "a folder DIR/*.xml or one .xml file)")
+    return [str(f) for f in files]
+
+
+def load_robots(path: str | os.PathLike, option: str = "--robots") -> list[Morphology]:
+    """The robots that ``path`` names (see :func:`robot_files`), with their metadata; a robot set is
+    verified against its manifest (:func:`load_robot_set`)."""
+    if is_robot_set(path):
+        return load_robot_set(path)
+    return [load_robot(f) for f in robot_files(path, option)]
+
+
 def robot_set_hashes(root: str | os.PathLike) -> dict[str, str]:
     """name -> morphology hash (from the manifest when present, else computed from the files)."""
     manifest = read_manifest(root)
