@@ -130,10 +130,12 @@ def distill_cmd(args) -> int:
 
 
 def imitation_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_output_file
     from hyperpolicy.distill.evaluate import imitation_kl
     from hyperpolicy.distill.train import load_student
     from hyperpolicy.utils.io import atomic_write_json
 
+    check_output_file(args.json, "--json")  # before the work, not after it
     res = imitation_kl(load_student(args.run), args.data)
     for name, kl in res["per_robot"].items():
         print(f"{name:<24} KL {kl:.5f}")

@@ -1,0 +1,79 @@
+"""Mistakes a new user makes with eval/export end in one clear line naming the option or file, before any work."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from conftest import gym_asset
+from hyperpolicy.cli import main
+
+HOPPER = str(gym_asset("hopper"))
+TINY = '{"d_model": 16, "n_layers": 1, "n_heads": 2, "d_ff": 32}'
+
+
+@pytest.fixture(scope="module")
+def ppo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("errors") / "run"
+    assert main(["train", "--policy", "modumorph", "--robots", HOPPER, "--total-steps", "32", "--num-envs", "2",
+                 "--rollout-steps", "16", "--policy-config", TINY, "--task-config", '{"episode_length": 20}',
+                 "--ppo-config", '{"minibatch_size": 16, "epochs": 1, "num_workers": 0}', "--out", str(out)]) == 0
+    return out
+
+
+def _fails(argv, capsys) -> str:
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    return capsys.readouterr().err
+
+
+def test_eval_episodes_must_be_positive(ppo_run, capsys):
+    err = _fails(["eval", "--run", str(ppo_run), "--robots", HOPPER, "--episodes", "0"], capsys)
+    assert "argument --episodes: must be >= 1, got 0" in err and "num_envs" not in err
+
+
+def test_eval_json_directory_is_refused_before_the_evaluation(ppo_run, tmp_path, capsys, monkeypatch):
+    import hyperpolicy.rl.evaluate as evaluate
+
+    def no_work(*a, **k):
+        raise AssertionError("the evaluation ran")
+
+    monkeypatch.setattr(evaluate, "evaluate_policy", no_work)
+    assert main(["eval", "--run", str(ppo_run), "--robots", HOPPER, "--json", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert f"--json {tmp_path}: is a directory" in err and "Traceback" not in err
+
+
+def test_eval_corrupt_config_names_the_file(ppo_run, tmp_path, capsys):
+    broken = tmp_path / "broken"
+    shutil.copytree(ppo_run, broken)
+    (broken / "config.json").write_text('{"policy": "modumorph", ')
+    assert main(["eval", "--run", str(broken), "--robots", HOPPER]) == 2
+    err = capsys.readouterr().err
+    assert str(broken / "config.json") in err and "Traceback" not in err
+
+
+def test_export_of_a_ppo_run_says_it_is_not_a_distillation_run(ppo_run, tmp_path, capsys):
+    out = tmp_path / "spec.npz"
+    assert main(["export", "--run", str(ppo_run), "--robot", HOPPER, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "not a distillation run" in err and "'ppo' run" in err and "unknown config key" not in err
+    assert not out.exists()
+
+
+def test_eval_refuses_a_robot_without_motors(ppo_run, tmp_path, capsys):
+    passive = tmp_path / "passive.xml"
+    passive.write_text('<mujoco><worldbody><body name="torso"><freejoint/><geom type="sphere" size="0.1"/>'
+                       '</body></worldbody></mujoco>')
+    assert main(["eval", "--run", str(ppo_run), "--robots", str(passive)]) == 2
+    err = capsys.readouterr().err
+    assert str(passive) in err and "has no motors" in err
+
+
+def test_eval_json_is_written_when_the_path_is_fine(ppo_run, tmp_path):
+    out = tmp_path / "sub" / "eval.json"
+    assert main(["eval", "--run", str(ppo_run), "--robots", HOPPER, "--episodes", "1", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["per_robot"]
