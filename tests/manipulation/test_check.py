@@ -89,6 +89,10 @@ def _corrupt_totals(root):
     _edit_info(root, lambda info: info.update(total_frames=99))
 
 
+def _corrupt_fps(root):
+    _edit_info(root, lambda info: info.update(fps="fast"))
+
+
 def _corrupt_info_json(root):
     (root / "meta/info.json").write_text('{"codebase_version": "v3.0", ')
 
@@ -108,6 +112,7 @@ CORRUPTIONS = {
     "undecodable image": (_corrupt_bad_image, DATA1, IMG, "undecodable"),
     "totals": (_corrupt_totals, "meta/info.json", "total_frames", "99"),
     "invalid info.json": (_corrupt_info_json, "meta/info.json", None, "invalid JSON"),
+    "fps not a number": (_corrupt_fps, "meta/info.json", "fps", "positive number of frames per second, got 'fast'"),
 }
 
 

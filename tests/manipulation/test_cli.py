@@ -70,3 +70,19 @@ def test_bench_data_registers_on_bench_subparsers(tmp_path):
     bench_data.register(bench)
     args = parser.parse_args(["bench", "data", "--json", str(tmp_path / "x.json"), "--sizes", "64"])
     assert args.func is bench_data.run and args.sizes == "64" and args.collect_episodes == 4
+
+
+@pytest.mark.parametrize("fps", ["fast", 0, -20, None, True])
+def test_bad_fps_is_named_by_info_and_reported_by_check(synthetic_dataset, capsys, fps):
+    from hyperpolicy.cli import main
+
+    info_path = synthetic_dataset / "meta/info.json"
+    info = json.loads(info_path.read_text())
+    info["fps"] = fps
+    info_path.write_text(json.dumps(info))
+    assert main(["demos", "info", str(synthetic_dataset)]) == 2
+    err = capsys.readouterr().err
+    assert f"{info_path}: fps: expected a positive number of frames per second, got {fps!r}" in err
+    assert "Traceback" not in err
+    assert main(["demos", "check", str(synthetic_dataset)]) == 1
+    assert "fps" in capsys.readouterr().out

@@ -29,6 +29,7 @@ from hyperpolicy.data.lerobot import (
     Feature,
     decode_image,
     episode_files,
+    fps_problem,
     image_bytes,
     numeric_array,
     read_tasks,
@@ -75,6 +76,8 @@ def check_dataset(root: str | Path, full: bool = True) -> list[Problem]:
         return problems
     if not str(info["codebase_version"]).startswith("v3"):
         add(info_path, "codebase_version", f"expected 'v3.x', got {info['codebase_version']!r}")
+    if (problem := fps_problem(info["fps"])) is not None:
+        add(info_path, "fps", problem)
     features: dict[str, Feature] = {}
     for k, v in (info["features"] or {}).items():
         try:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -211,6 +212,13 @@ def _read_parquet(path: Path, what: str) -> pa.Table:
         raise DatasetError(f"{path}: unreadable {what} (truncated or not parquet): {e}") from None
 
 
+def fps_problem(value: Any) -> str | None:
+    """Why ``value`` is not a valid ``fps`` of ``meta/info.json`` (None when it is one)."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+        return f"expected a positive number of frames per second, got {value!r}"
+    return None
+
+
 @dataclass
 class DatasetMeta:
     """The metadata of a LeRobot v3.0 dataset, loaded from ``root/meta``."""
@@ -241,6 +249,8 @@ class DatasetMeta:
         for k in ("fps", "features", "data_path"):
             if k not in info:
                 raise DatasetError(f"{info_path}: missing field '{k}'")
+        if (problem := fps_problem(info["fps"])) is not None:
+            raise DatasetError(f"{info_path}: fps: {problem}")
         if not isinstance(info["features"], Mapping):
             raise DatasetError(f"{info_path}: features: expected an object")
         features = {k: Feature.from_json(k, v) for k, v in info["features"].items()}
