@@ -18,8 +18,13 @@ def register(subparsers) -> None:
     p.add_argument("--n", type=int, required=True, help="number of robots")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output robot-set directory (must not exist)")
-    p.add_argument("--max-limbs", type=int, default=None, help="override DesignConfig.max_limbs")
-    p.add_argument("--min-limbs", type=int, default=None, help="override DesignConfig.min_limbs")
+    p.add_argument("--max-limbs", type=int, default=None,
+                   help="most limbs, torso excluded (default 10); above 10 the token and motor limits follow")
+    p.add_argument("--min-limbs", type=int, default=None, help="fewest limbs, torso excluded (default 4)")
+    p.add_argument("--max-tokens", type=int, default=None,
+                   help="most bodies incl. the torso after mutation (default: max(12, max-limbs + 2))")
+    p.add_argument("--max-motors", type=int, default=None,
+                   help="most actuated joints (default: max(16, 1.6 x max-limbs))")
     p.add_argument("--prefix", default="gen", help="robot name prefix")
     p.set_defaults(func=cmd_generate)
 
@@ -58,15 +63,14 @@ def register(subparsers) -> None:
 def _config(args):
     from hyperpolicy.morphology.design import DesignConfig
 
-    overrides = {}
-    if getattr(args, "max_limbs", None) is not None:
-        overrides["max_limbs"] = args.max_limbs
-    if getattr(args, "min_limbs", None) is not None:
-        overrides["min_limbs"] = args.min_limbs
+    flags = {"max_limbs": "--max-limbs", "min_limbs": "--min-limbs", "max_tokens": "--max-tokens",
+             "max_motors": "--max-motors"}
+    overrides = {k: getattr(args, k) for k in flags if getattr(args, k, None) is not None}
     try:
         return DesignConfig.from_dict(overrides)
     except ValueError as e:
-        raise CLIError(str(e)) from e
+        given = ", ".join(f"{flag} {overrides[k]}" for k, flag in flags.items() if k in overrides)
+        raise CLIError(f"{e} (from {given})" if given else str(e)) from e
 
 
 def _check_out(out: str) -> Path:
@@ -82,6 +86,25 @@ def _load(path: str, option: str = "--robots"):
     return load_robots(path, option)
 
 
+def _set_design_config(path: str):
+    """The DesignConfig recorded in a robot set's manifest (``generate``/``mutate``: the config itself,
+    ``variants``: under "design"), so mutating a set keeps its limb, token and motor limits; None for
+    sets that record none (the UNIMAL release, PD sets) and for anything that is not a robot set."""
+    from hyperpolicy.morphology.design import DesignConfig, is_robot_set
+    from hyperpolicy.morphology.design.robotset import read_manifest
+
+    manifest = read_manifest(path) if is_robot_set(path) else None
+    recorded = (manifest or {}).get("config")
+    if isinstance(recorded, dict) and isinstance(recorded.get("design"), dict):
+        recorded = recorded["design"]
+    if not isinstance(recorded, dict) or "max_tokens" not in recorded:
+        return None
+    try:
+        return DesignConfig.from_dict(recorded)
+    except (TypeError, ValueError) as e:
+        raise CLIError(f"{Path(path) / 'manifest.json'}: config: not a valid DesignConfig ({e})") from e
+
+
 def cmd_generate(args) -> int:
     from hyperpolicy.morphology.design import generate_robots, write_robot_set
 
@@ -93,6 +116,10 @@ def cmd_generate(args) -> int:
     write_robot_set(out, robots, config=config.to_dict(), seed=args.seed,
                     provenance={"command": "generate", "prefix": args.prefix})
     print(f"wrote {len(robots)} robots to {out}")
+    bodies = max(r.num_limbs for r in robots)
+    if bodies > 12:  # the locomotion envs pad to 12 bodies by default
+        print(f"note: the largest robot has {bodies} bodies (torso included); train with "
+              f"--task-config '{{\"max_limbs\": {config.max_tokens}}}'")
     return 0
 
 
@@ -103,8 +130,8 @@ def cmd_mutate(args) -> int:
     if args.k < 1:
         raise CLIError(f"--k must be >= 1, got {args.k}")
     out = _check_out(args.out)
-    config = DesignConfig()
     robots = _load(args.robots)
+    config = _set_design_config(args.robots) or DesignConfig()
     mutants, ops_log, skipped = make_mutants(robots, args.k, args.seed, config)
     write_robot_set(out, mutants, config=config.to_dict(), seed=args.seed,
                     provenance={"command": "mutate", "source": str(args.robots), "k": args.k,

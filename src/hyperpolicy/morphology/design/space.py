@@ -140,8 +140,25 @@ class DesignConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DesignConfig:
-        """Build a config from a JSON-like dict; unknown keys raise ``ValueError``."""
+        """Build a config from a JSON-like dict; unknown keys raise ``ValueError``.
+
+        When ``data`` raises ``max_limbs`` but leaves ``max_tokens`` / ``max_motors`` out, those
+        follow it with the defaults' headroom (:meth:`limits_for`), so ``{"max_limbs": 20}`` is valid.
+        """
+        data = dict(data)
+        if "max_limbs" in data:
+            for k, v in cls.limits_for(int(data["max_limbs"])).items():
+                data.setdefault(k, v)
         return _fields_from_dict(cls, data)
+
+    @classmethod
+    def limits_for(cls, max_limbs: int) -> dict[str, int]:
+        """``max_tokens`` and ``max_motors`` for robots of up to ``max_limbs`` limbs: the defaults, or
+        more when ``max_limbs`` needs it, keeping the defaults' headroom: tokens = limbs + 2 (torso
+        and one mutation-grown limb; 12 for UNIMAL's 10) and motors = 1.6 per limb (16 for 10)."""
+        d = cls()
+        return {"max_tokens": max(d.max_tokens, max_limbs + d.max_tokens - d.max_limbs),
+                "max_motors": max(d.max_motors, math.ceil(max_limbs * d.max_motors / d.max_limbs))}
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
