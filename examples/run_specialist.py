@@ -12,16 +12,29 @@ places the robot on it, and applies the specialist's controls every control step
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 import mujoco
 import numpy as np
 
-from hyperpolicy.runtime import Specialist  # numpy only
+from hyperpolicy.runtime import Specialist, SpecialistError  # numpy only
+
+
+class UsageError(Exception):
+    """A mistake in the command line: printed as one line, exit code 2."""
 
 
 def build(robot_xml: str, timestep: float) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    spec = mujoco.MjSpec.from_file(robot_xml)
+    if os.path.isdir(robot_xml):
+        raise UsageError(f"{robot_xml}: is a directory, expected the robot's MJCF file")
+    if not os.path.isfile(robot_xml):
+        raise UsageError(f"{robot_xml}: no such file")
+    try:
+        spec = mujoco.MjSpec.from_file(robot_xml)
+    except ValueError as e:  # MuJoCo's parser and compiler errors
+        reason = " ".join(str(e).split())  # MuJoCo's messages span lines
+        raise UsageError(f"{robot_xml}: not a valid MJCF file ({reason})") from e
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.1], condim=3)
     model = spec.compile()
     model.opt.timestep = timestep
@@ -42,11 +55,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("robot", help="the robot's MJCF file")
     p.add_argument("--seconds", type=float, default=10.0)
     args = p.parse_args(argv)
+    if not args.seconds > 0:
+        p.error(f"argument --seconds: must be > 0, got {args.seconds:g}")
+    try:
+        return run(args)
+    except (UsageError, SpecialistError) as e:
+        print(f"run_specialist.py: error: {e}", file=sys.stderr)
+        return 2
 
+
+def run(args: argparse.Namespace) -> int:
     policy = Specialist.load(args.specialist)
     control = policy.meta.get("control", {"timestep": 0.005, "frame_skip": 4})
     model, data = build(args.robot, control["timestep"])
-    policy.bind(model)
+    policy.bind(model)  # refuses a robot other than the one the specialist was generated for
     torso = policy.body_ids[0]
     start = data.xpos[torso].copy()
     steps = int(args.seconds / (control["timestep"] * control["frame_skip"]))

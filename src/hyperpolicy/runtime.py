@@ -99,7 +99,9 @@ class Specialist:
             with np.load(path, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
         except FileNotFoundError:
-            raise
+            raise SpecialistError(f"{path}: no such file") from None
+        except IsADirectoryError:
+            raise SpecialistError(f"{path}: is a directory, expected a .npz file") from None
         except Exception as e:  # zipfile / numpy format errors for truncated files
             raise SpecialistError(f"{path}: unreadable specialist file ({e})") from e
         if "meta" not in arrays:
@@ -112,16 +114,53 @@ class Specialist:
 
     # ---- MuJoCo binding (duck-typed: any object with MjModel's accessors) ------------------------
     def bind(self, model) -> Specialist:
-        """Resolve this robot's bodies, joints and actuators in ``model`` by name."""
+        """Resolve this robot's bodies, joints and actuators in ``model`` by name, and check that the
+        model's robot has the specialist's structure: the same bodies, joints on the same bodies, the
+        same joint ranges and the same motors. Generated robots share names (``torso/0``,
+        ``limb/1`` ...), so names alone do not tell one robot from another."""
+        robot = self.meta.get("robot")
+
+        def wrong(why: str) -> SpecialistError:
+            return SpecialistError(f"{self.source}: the model is not the robot '{robot}' this specialist was "
+                                   f"generated for: {why}")
+
         try:
-            self.body_ids = np.array([model.body(b).id for b in self.body_names])
-            self.qadr = np.array([int(model.joint(j).qposadr[0]) for j in self.joint_names], np.int64)
-            self.dadr = np.array([int(model.joint(j).dofadr[0]) for j in self.joint_names], np.int64)
-            self.actuator_ids = np.array([model.actuator(a).id for a in self.actuator_names], np.int64)
+            body_ids = np.array([model.body(b).id for b in self.body_names])
+            joint_ids = np.array([model.joint(j).id for j in self.joint_names], np.int64)
+            actuator_ids = np.array([model.actuator(a).id for a in self.actuator_names], np.int64)
         except KeyError as e:
-            raise SpecialistError(f"{self.source}: the model has no element {e} of robot "
-                                  f"'{self.meta.get('robot')}'") from e
-        self.root_ids = np.asarray(model.body_rootid)[self.body_ids]
+            raise wrong(f"it has no element {e}") from e
+        body_rootid = np.asarray(model.body_rootid)
+        root = body_rootid[body_ids[0]]
+        n_bodies = int((body_rootid == root).sum())
+        if n_bodies != self.n:
+            raise wrong(f"its robot has {n_bodies} bodies, the specialist {self.n}")
+        slot = self.arrays["joint_slot"].astype(np.int64)
+        on_body = np.asarray(model.jnt_bodyid)[joint_ids]
+        for j, (b, k) in enumerate(zip(on_body, slot // self.J)):
+            if b != body_ids[k]:
+                raise wrong(f"joint '{self.joint_names[j]}' is on another body than '{self.body_names[k]}'")
+        # qpos_norm = q * qscale + qoffset; for a limited joint qscale = 2 / (hi - lo)
+        limited = np.asarray(model.jnt_limited)[joint_ids].astype(bool)
+        rng = np.asarray(model.jnt_range)[joint_ids]
+        span = np.where(limited, rng[:, 1] - rng[:, 0], np.pi)
+        qscale = np.where(limited, 2.0 / np.where(span > 0, span, 1.0), 1.0 / np.pi)
+        bad = ~np.isclose(qscale, self.arrays["joint_qscale"], rtol=1e-4)
+        if bad.any():
+            raise wrong(f"joint '{self.joint_names[int(np.flatnonzero(bad)[0])]}' has another range")
+        slot_joint = {int(s): int(j) for s, j in zip(slot, joint_ids)}
+        driven = np.asarray(model.actuator_trnid)[actuator_ids, 0]
+        for k, a_slot in enumerate(self.arrays["action_slot"].astype(np.int64)):
+            if slot_joint.get(int(a_slot)) != int(driven[k]):
+                raise wrong(f"actuator '{self.actuator_names[k]}' drives another joint")
+        all_driven = np.asarray(model.actuator_trnid)[:, 0]
+        n_motors = int(np.isin(all_driven, joint_ids).sum()) if len(all_driven) else 0
+        if n_motors != len(actuator_ids):
+            raise wrong(f"{n_motors} actuators drive its joints, the specialist drives {len(actuator_ids)}")
+        self.body_ids, self.actuator_ids = body_ids, actuator_ids
+        self.qadr = np.array([int(model.joint(j).qposadr[0]) for j in self.joint_names], np.int64)
+        self.dadr = np.array([int(model.joint(j).dofadr[0]) for j in self.joint_names], np.int64)
+        self.root_ids = body_rootid[self.body_ids]
         return self
 
     def state(self, data) -> np.ndarray:
