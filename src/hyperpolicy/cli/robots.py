@@ -290,6 +290,8 @@ def cmd_render(args) -> int:
         if v < 1:
             raise CLIError(f"{name} must be a positive number of pixels, got {v}")
     path = Path(args.path)
+    if path.is_dir():
+        raise CLIError(f"{path}: is a directory, expected one MJCF file")
     if not path.is_file():
         raise CLIError(f"{path}: no such MJCF file")
     try:

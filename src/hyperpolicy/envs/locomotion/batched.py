@@ -320,7 +320,7 @@ def _worker_main(conn) -> None:
     (not as process arguments: spawn writes those into a pipe that the parent blocks on forever when the
     child dies before reading them, e.g. in a script without an ``if __name__ == "__main__":`` guard)."""
     try:
-        cmd, init = conn.recv()
+        _, init = conn.recv()  # ("init", {...})
     except (EOFError, KeyboardInterrupt):
         return
     shm = shared_memory.SharedMemory(name=init["shm_name"])
@@ -467,7 +467,7 @@ class BatchedLocomotionEnv:
             replies.append(msg)
         if errors:
             hint = ""
-            if any(p.exitcode is not None for p in self._procs):
+            if any(p.exitcode == 1 for p in self._procs):  # a Python error, e.g. while re-running __main__
                 hint = ("\n(worker processes are started with 'spawn': a script that creates the env, or calls "
                         "run_episodes/evaluate_student, must guard its entry point with "
                         "`if __name__ == \"__main__\":`; or pass num_workers=0)")
