@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import torch
 
-from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_LIMB_MASK
+from hyperpolicy.keys import OBS_CONTEXT, OBS_LIMB_MASK
 from hyperpolicy.nn import HyperHead, LimbLinear, TargetMLP, group_by_robot
 from hyperpolicy.policies import build_policy, make_policy_config
 

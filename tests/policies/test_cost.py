@@ -9,7 +9,7 @@ import torch
 
 from conftest import gym_asset
 from hyperpolicy.cli import main
-from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_LIMB_MASK, OBS_PROPRIO
+from hyperpolicy.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_LIMB_MASK, OBS_PROPRIO
 from hyperpolicy.nn.flops import count_params, measured_flops
 from hyperpolicy.policies import POLICIES, build_policy, make_policy_config, policy_cost
 from hyperpolicy.policies.hyperdistill.model import base_mlp_flops

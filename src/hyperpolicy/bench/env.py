@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import glob
 import os
 import shlex
 import sys
@@ -117,10 +116,9 @@ def measure_raw(robots: list[str], task: str, num_envs: int, seconds: float, see
 
 def run_bench(args: argparse.Namespace) -> dict:
     from hyperpolicy.envs.locomotion.batched import default_num_workers
+    from hyperpolicy.morphology.design.robotset import robot_files
 
-    robots = sorted(glob.glob(os.path.join(args.robots, "*.xml")))
-    if not robots:
-        raise FileNotFoundError(f"{args.robots}: no *.xml robots found")
+    robots = robot_files(args.robots)
     workers = [int(w) for w in str(args.workers).split(",")]
     # what BatchedLocomotionEnv(num_workers=None) picks for this many envs on this machine
     default_workers = min(default_num_workers(args.num_envs), args.num_envs)
@@ -274,7 +272,7 @@ def register(bench_subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--task", default="flat", help="task name, or several separated by commas")
-    p.add_argument("--robots", required=True, help="folder of robot MJCF files (*.xml)")
+    p.add_argument("--robots", required=True, help="robot set dir (xml/ + metadata/), folder of XMLs or a file")
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument(
         "--seconds", type=float, default=20.0, help="measurement time per mode and for raw physics"

@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hyperpolicy.cli import CLIError
-from hyperpolicy.cli.train import json_arg, robot_files
+from hyperpolicy.cli.train import json_arg
+from hyperpolicy.morphology.design.robotset import robot_files
 
 if TYPE_CHECKING:  # pragma: no cover
     from hyperpolicy.distill.config import DistillConfig
@@ -26,7 +27,8 @@ def register(sub) -> None:
     from hyperpolicy.utils.config import add_config_flags, field_docs
 
     p = sub.add_parser("pd", help="policy-distillation robots: the training robots + 1-3-mutation variants")
-    p.add_argument("--robots", required=True, help="training robot set (DIR/xml/*.xml)")
+    p.add_argument("--robots", required=True, help="training robots: robot set dir (xml/ + metadata/), folder of "
+                                                   "XMLs or a file")
     p.add_argument("--variants-per-robot", type=int, default=9)
     p.add_argument("--no-originals", action="store_true", help="leave the training robots out")
     p.add_argument("--seed", type=int, default=0)
@@ -84,13 +86,13 @@ def register(sub) -> None:
 
 def pd_cmd(args) -> int:
     from hyperpolicy.distill.pd import PDConfig, make_pd_robots
-    from hyperpolicy.morphology.design import load_robot_set, write_robot_set
+    from hyperpolicy.morphology.design import load_robots, write_robot_set
 
     if Path(args.out).exists():
         raise CLIError(f"--out {args.out} already exists")
     cfg = PDConfig(variants_per_robot=args.variants_per_robot, include_originals=not args.no_originals,
                    seed=args.seed)
-    train = load_robot_set(args.robots)
+    train = load_robots(args.robots)
     robots, log = make_pd_robots(train, cfg)
     write_robot_set(args.out, robots, seed=args.seed,
                     provenance={"command": "pd", "source": str(args.robots), "config": cfg.__dict__, "mutants": log})
@@ -102,8 +104,9 @@ def collect_cmd(args) -> int:
     from hyperpolicy.distill.collect import collect
     from hyperpolicy.rl.evaluate import load_run
 
+    robots = robot_files(args.robots)
     teacher = load_run(args.teacher)
-    collect(teacher, robot_files(args.robots), args.transitions_per_robot, args.out,
+    collect(teacher, robots, args.transitions_per_robot, args.out,
             envs_per_robot=args.envs_per_robot, robots_per_batch=args.robots_per_batch, seed=args.seed,
             deterministic=args.deterministic, resume=args.resume, progress=not args.no_progress)
     return 0
@@ -117,7 +120,7 @@ def distill_config(args) -> DistillConfig:
          **json_arg(args.config, "--config"), **args.config_flags.values(args)}
     for k in ("eval_robots", "heldout_robots"):
         if isinstance(d.get(k), str):
-            d[k] = tuple(robot_files(d[k]))
+            d[k] = tuple(robot_files(d[k], f"--{k.replace('_', '-')}"))
     return DistillConfig.from_dict(d)
 
 
@@ -139,10 +142,12 @@ def distill_cmd(args) -> int:
 
 
 def imitation_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_output_file
     from hyperpolicy.distill.evaluate import imitation_kl
     from hyperpolicy.distill.train import load_student
     from hyperpolicy.utils.io import atomic_write_json
 
+    check_output_file(args.json, "--json")  # before the work, not after it
     res = imitation_kl(load_student(args.run), args.data)
     for name, kl in res["per_robot"].items():
         print(f"{name:<24} KL {kl:.5f}")

@@ -43,7 +43,7 @@ def run(args) -> int:
 
     from hyperpolicy.distill.cost import median_us, robot_obs, teacher_row
     from hyperpolicy.distill.pipeline import PipelineConfig, run_pipeline
-    from hyperpolicy.envs.locomotion.keys import OBS_PROPRIO
+    from hyperpolicy.keys import OBS_PROPRIO
     from hyperpolicy.runtime import Specialist
     from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
     from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record

@@ -18,13 +18,18 @@ def register(subparsers) -> None:
     p.add_argument("--n", type=int, required=True, help="number of robots")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output robot-set directory (must not exist)")
-    p.add_argument("--max-limbs", type=int, default=None, help="override DesignConfig.max_limbs")
-    p.add_argument("--min-limbs", type=int, default=None, help="override DesignConfig.min_limbs")
+    p.add_argument("--max-limbs", type=int, default=None,
+                   help="most limbs, torso excluded (default 10); above 10 the token and motor limits follow")
+    p.add_argument("--min-limbs", type=int, default=None, help="fewest limbs, torso excluded (default 4)")
+    p.add_argument("--max-tokens", type=int, default=None,
+                   help="most bodies incl. the torso after mutation (default: max(12, max-limbs + 2))")
+    p.add_argument("--max-motors", type=int, default=None,
+                   help="most actuated joints (default: max(16, 1.6 x max-limbs))")
     p.add_argument("--prefix", default="gen", help="robot name prefix")
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("mutate", help="K mutated variants (1-3 mutations each) of every robot of a set")
-    p.add_argument("--robots", required=True, help="input robot-set directory")
+    p.add_argument("--robots", required=True, help="input robots: robot set, folder of XMLs or a file")
     p.add_argument("--k", type=int, required=True, help="mutants per robot")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
@@ -39,7 +44,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_variants)
 
     p = sub.add_parser("info", help="tree, degrees of freedom and feature summary of a robot or set")
-    p.add_argument("path", help="an MJCF file or a robot-set directory")
+    p.add_argument("path", help="an MJCF file, a folder of XMLs or a robot-set directory")
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("check", help="refuse overlapping train/test robot sets")
@@ -50,23 +55,22 @@ def register(subparsers) -> None:
     p = sub.add_parser("render", help="render a robot standing on a floor to PNG (offscreen)")
     p.add_argument("path", help="an MJCF file")
     p.add_argument("--out", required=True, help="PNG file")
-    p.add_argument("--width", type=int, default=480)
-    p.add_argument("--height", type=int, default=360)
+    p.add_argument("--width", type=int, default=480, help="image width in pixels (1 to the GL limit)")
+    p.add_argument("--height", type=int, default=360, help="image height in pixels (1 to the GL limit)")
     p.set_defaults(func=cmd_render)
 
 
 def _config(args):
     from hyperpolicy.morphology.design import DesignConfig
 
-    overrides = {}
-    if getattr(args, "max_limbs", None) is not None:
-        overrides["max_limbs"] = args.max_limbs
-    if getattr(args, "min_limbs", None) is not None:
-        overrides["min_limbs"] = args.min_limbs
+    flags = {"max_limbs": "--max-limbs", "min_limbs": "--min-limbs", "max_tokens": "--max-tokens",
+             "max_motors": "--max-motors"}
+    overrides = {k: getattr(args, k) for k in flags if getattr(args, k, None) is not None}
     try:
         return DesignConfig.from_dict(overrides)
     except ValueError as e:
-        raise CLIError(str(e)) from e
+        given = ", ".join(f"{flag} {overrides[k]}" for k, flag in flags.items() if k in overrides)
+        raise CLIError(f"{e} (from {given})" if given else str(e)) from e
 
 
 def _check_out(out: str) -> Path:
@@ -76,12 +80,29 @@ def _check_out(out: str) -> Path:
     return path
 
 
-def _load(path: str):
-    from hyperpolicy.morphology.design import load_robot_set
+def _load(path: str, option: str = "--robots"):
+    from hyperpolicy.morphology.design import load_robots
 
-    if not Path(path).is_dir():
-        raise CLIError(f"{path}: not a directory (expected a robot set with xml/ and metadata/)")
-    return load_robot_set(path)
+    return load_robots(path, option)
+
+
+def _set_design_config(path: str):
+    """The DesignConfig recorded in a robot set's manifest (``generate``/``mutate``: the config itself,
+    ``variants``: under "design"), so mutating a set keeps its limb, token and motor limits; None for
+    sets that record none (the UNIMAL release, PD sets) and for anything that is not a robot set."""
+    from hyperpolicy.morphology.design import DesignConfig, is_robot_set
+    from hyperpolicy.morphology.design.robotset import read_manifest
+
+    manifest = read_manifest(path) if is_robot_set(path) else None
+    recorded = (manifest or {}).get("config")
+    if isinstance(recorded, dict) and isinstance(recorded.get("design"), dict):
+        recorded = recorded["design"]
+    if not isinstance(recorded, dict) or "max_tokens" not in recorded:
+        return None
+    try:
+        return DesignConfig.from_dict(recorded)
+    except (TypeError, ValueError) as e:
+        raise CLIError(f"{Path(path) / 'manifest.json'}: config: not a valid DesignConfig ({e})") from e
 
 
 def cmd_generate(args) -> int:
@@ -95,6 +116,10 @@ def cmd_generate(args) -> int:
     write_robot_set(out, robots, config=config.to_dict(), seed=args.seed,
                     provenance={"command": "generate", "prefix": args.prefix})
     print(f"wrote {len(robots)} robots to {out}")
+    bodies = max(r.num_limbs for r in robots)
+    if bodies > 12:  # the locomotion envs pad to 12 bodies by default
+        print(f"note: the largest robot has {bodies} bodies (torso included); train with "
+              f"--task-config '{{\"max_limbs\": {config.max_tokens}}}'")
     return 0
 
 
@@ -105,8 +130,8 @@ def cmd_mutate(args) -> int:
     if args.k < 1:
         raise CLIError(f"--k must be >= 1, got {args.k}")
     out = _check_out(args.out)
-    config = DesignConfig()
     robots = _load(args.robots)
+    config = _set_design_config(args.robots) or DesignConfig()
     mutants, ops_log, skipped = make_mutants(robots, args.k, args.seed, config)
     write_robot_set(out, mutants, config=config.to_dict(), seed=args.seed,
                     provenance={"command": "mutate", "source": str(args.robots), "k": args.k,
@@ -173,15 +198,10 @@ def _feature_summary(robots) -> list[str]:
 
 def cmd_info(args) -> int:
     from hyperpolicy.morphology import MorphologyError
-    from hyperpolicy.morphology.design import load_robot, load_robot_set, symmetric_groups
+    from hyperpolicy.morphology.design import symmetric_groups
 
     path = Path(args.path)
-    if path.is_dir():
-        robots = load_robot_set(path)
-    elif path.is_file():
-        robots = [load_robot(path)]
-    else:
-        raise CLIError(f"{path}: no such file or directory")
+    robots = _load(args.path, "")
     for robot in robots[:1] if len(robots) > 1 else robots:
         print(robot.tree_str())
         try:
@@ -216,11 +236,17 @@ def cmd_check(args) -> int:
 
 
 def render_png(morph, out: str | Path, width: int = 480, height: int = 360) -> Path:
-    """Render ``morph`` standing on a floor (lowest point touching it) from the side to a PNG file."""
-    from hyperpolicy.utils.gl import ensure_gl_backend, fast_render_settings
+    """Render ``morph`` standing on a floor (lowest point touching it) from the side to a PNG file.
+
+    ``width`` and ``height`` must be in [1, the GL backend's offscreen limit] (ValueError otherwise);
+    nothing is written unless the whole image renders.
+    """
+    from hyperpolicy.utils.gl import check_image_size, ensure_gl_backend, fast_render_settings
 
     ensure_gl_backend()
+    check_image_size(width, height)
     import mujoco
+    from PIL import Image
 
     from hyperpolicy.morphology import to_mjcf
     from hyperpolicy.morphology.design import place_on_floor
@@ -252,35 +278,27 @@ def render_png(morph, out: str | Path, width: int = 480, height: int = 360) -> P
         renderer.close()
     out = Path(out)
     with atomic_path(out) as tmp:
-        tmp.write_bytes(_png_bytes(pixels))
+        Image.fromarray(np.ascontiguousarray(pixels)).save(tmp, format="PNG")
     return out
-
-
-def _png_bytes(pixels: np.ndarray) -> bytes:
-    """Encode an (H, W, 3) uint8 image as PNG with the standard library only."""
-    import struct
-    import zlib
-
-    h, w, _ = pixels.shape
-    raw = b"".join(b"\x00" + pixels[y].tobytes() for y in range(h))
-
-    def chunk(tag: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-            + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
 
 
 def cmd_render(args) -> int:
     from hyperpolicy.morphology.design import load_robot
-    from hyperpolicy.utils.gl import RenderUnavailable
+    from hyperpolicy.utils.gl import RenderUnavailable, check_image_size, ensure_gl_backend
 
+    for name, v in (("--width", args.width), ("--height", args.height)):
+        if v < 1:
+            raise CLIError(f"{name} must be a positive number of pixels, got {v}")
     path = Path(args.path)
+    if path.is_dir():
+        raise CLIError(f"{path}: is a directory, expected one MJCF file")
     if not path.is_file():
         raise CLIError(f"{path}: no such MJCF file")
     try:
+        ensure_gl_backend()
+        check_image_size(args.width, args.height, names=("--width", "--height"))
         out = render_png(load_robot(path), args.out, args.width, args.height)
-    except RenderUnavailable as e:
+    except (RenderUnavailable, ValueError) as e:
         raise CLIError(str(e)) from e
     print(f"wrote {out}")
     return 0

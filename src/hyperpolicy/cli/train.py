@@ -7,21 +7,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hyperpolicy.cli import CLIError
+from hyperpolicy.cli.options import positive_int
+from hyperpolicy.morphology.design.robotset import robot_files
 
 if TYPE_CHECKING:  # pragma: no cover
     from hyperpolicy.rl.config import TrainConfig
-
-
-def robot_files(path: str | Path) -> list[str]:
-    """Robot MJCF files of a robot set (``DIR/xml/*.xml``), a folder of XMLs, or one file."""
-    p = Path(path)
-    if p.is_file():
-        return [str(p)]
-    for d in (p / "xml", p):
-        files = sorted(d.glob("*.xml")) if d.is_dir() else []
-        if files:
-            return [str(f) for f in files]
-    raise CLIError(f"{p}: no robot MJCF files (expected DIR/xml/*.xml, DIR/*.xml or a file)")
 
 
 def json_arg(text: str | None, what: str) -> dict:
@@ -77,7 +67,7 @@ def register(sub) -> None:
     e = sub.add_parser("eval", help="evaluate a trained run per robot")
     e.add_argument("--run", required=True)
     e.add_argument("--robots", required=True)
-    e.add_argument("--episodes", type=int, default=2)
+    e.add_argument("--episodes", type=positive_int, default=2, help="episodes per robot (>= 1)")
     e.add_argument("--deterministic", action="store_true", help="use the action mean")
     e.add_argument("--task", default=None, help="evaluate on another task than the run's")
     e.add_argument("--json", default=None, help="write the results here")
@@ -104,8 +94,8 @@ def train_config(args) -> TrainConfig:
                **json_arg(args.ppo_config, "--ppo-config"), **flags["ppo"].values(args)}
     except ConfigFlagError as e:
         raise CLIError(str(e)) from e
-    return TrainConfig(policy=args.policy, task=args.task, robots=tuple(robot_files(args.robots)), seed=args.seed,
-                       preset=args.preset, policy_overrides=policy, task_overrides=task,
+    return TrainConfig(policy=args.policy, task=args.task, robots=tuple(robot_files(args.robots, "--robots")),
+                       seed=args.seed, preset=args.preset, policy_overrides=policy, task_overrides=task,
                        ppo=config_from_dict(PPOConfig, ppo))
 
 
@@ -126,9 +116,11 @@ def train_cmd(args) -> int:
 
 
 def eval_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_output_file
     from hyperpolicy.rl.evaluate import evaluate_policy, load_run
     from hyperpolicy.utils.io import atomic_write_json
 
+    check_output_file(args.json, "--json")  # before the evaluation, not after it
     run = load_run(args.run)
     robots = robot_files(args.robots)
     res = evaluate_policy(run, robots, episodes=args.episodes, deterministic=args.deterministic, task=args.task)

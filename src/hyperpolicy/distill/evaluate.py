@@ -18,7 +18,7 @@ from hyperpolicy.distill.dataset import load_dataset
 from hyperpolicy.distill.export import generate_specialist
 from hyperpolicy.distill.students import batch_obs, gaussian_kl, robot_table, student_inputs
 from hyperpolicy.envs.locomotion.env import load_robot
-from hyperpolicy.envs.locomotion.keys import OBS_ACTION_MASK, OBS_HEIGHTMAP, OBS_PROPRIO
+from hyperpolicy.keys import OBS_ACTION_MASK, OBS_HEIGHTMAP, OBS_PROPRIO
 from hyperpolicy.policies.hyperdistill import HyperDistillNet
 from hyperpolicy.runs import Run, run_episodes
 from hyperpolicy.runtime import Specialist

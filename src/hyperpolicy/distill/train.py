@@ -35,10 +35,10 @@ from hyperpolicy.distill.students import (
     student_policy_config,
 )
 from hyperpolicy.envs.locomotion.env import load_robot
-from hyperpolicy.envs.locomotion.keys import (
+from hyperpolicy.envs.normalizer import RunningNormalizer
+from hyperpolicy.keys import (
     OBS_ACTION_MASK,
 )
-from hyperpolicy.envs.normalizer import RunningNormalizer
 from hyperpolicy.morphology.features import ContextBounds
 from hyperpolicy.policies import POLICIES
 from hyperpolicy.runs import (

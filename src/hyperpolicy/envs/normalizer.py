@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from hyperpolicy.envs.locomotion.keys import OBS_PROPRIO, OBS_STATE_MASK
+from hyperpolicy.keys import OBS_PROPRIO, OBS_STATE_MASK
 
 
 class RunningNormalizer:

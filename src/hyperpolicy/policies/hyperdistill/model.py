@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_LIMB_MASK, OBS_PROPRIO
+from hyperpolicy.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_LIMB_MASK, OBS_PROPRIO
 from hyperpolicy.nn.flops import count_params
 from hyperpolicy.nn.functional import RobotGroups, TargetMLP, group_by_robot
 from hyperpolicy.nn.hyper import HyperHead, ParamSpec

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_LIMB_MASK
+from hyperpolicy.keys import OBS_CONTEXT, OBS_LIMB_MASK
 from hyperpolicy.nn.flops import count_params, transformer_flops
 from hyperpolicy.nn.functional import LimbLinear, RobotGroups, group_by_robot
 from hyperpolicy.nn.hyper import HyperHead

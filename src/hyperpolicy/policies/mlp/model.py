@@ -7,7 +7,7 @@ from typing import Any
 
 import torch
 
-from hyperpolicy.envs.locomotion.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_LIMB_MASK, OBS_PROPRIO
+from hyperpolicy.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_LIMB_MASK, OBS_PROPRIO
 from hyperpolicy.nn.flops import mlp_flops
 from hyperpolicy.policies.base import ActorCritic, Batch, LimbNetwork, PolicyConfig, mlp
 
