@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from hyperpolicy.keys import OBS_ACTION_MASK
 from hyperpolicy.morphology.tree import Morphology
@@ -75,8 +76,8 @@ def make_env(run: Run, robot, steps: int, task: str | None = None, render_size: 
 @torch.no_grad()
 def rollout(run: str | os.PathLike | Run, robot: str | os.PathLike | Morphology, steps: int = 300,
             *, task: str | None = None, deterministic: bool = True, render: bool = False,
-            width: int = 320, height: int = 240, seed: int = 0) -> dict[str, Any]:
-    """Run the policy for ``steps`` control steps on one robot.
+            width: int = 320, height: int = 240, seed: int = 0, progress: bool = False) -> dict[str, Any]:
+    """Run the policy for ``steps`` control steps on one robot (``progress``: a tqdm bar over the steps).
 
     Returns a dict:
 
@@ -104,7 +105,8 @@ def rollout(run: str | os.PathLike | Run, robot: str | os.PathLike | Morphology,
         xs = np.zeros(steps)
         frames = [] if render else None
         returns, ends, ep_return, done = [], [], 0.0, False
-        for t in range(steps):
+        for t in tqdm(range(steps), desc="rollout" + (" + render" if render else ""), unit="step",
+                      disable=not progress):
             a, _, _ = run.policy.act(_batch(run, obs), deterministic=deterministic, generator=gen)  # (1, A)
             a = np.clip(a[0].numpy(), -1.0, 1.0) * mask
             actions[t] = a

@@ -105,7 +105,7 @@ def render_rollout_cmd(args) -> int:
 
     try:
         res = rollout(args.run, args.robot, args.steps, task=args.task, deterministic=not args.stochastic,
-                      render=True, width=args.width, height=args.height, seed=args.seed)
+                      render=True, width=args.width, height=args.height, seed=args.seed, progress=True)
     except RenderUnavailable as e:
         raise CLIError(f"cannot render: {e}") from e
     write_animation(res["frames"], args.out, fps=args.fps)

@@ -83,9 +83,11 @@ class StudentPolicy(nn.Module):
 
 
 def gaussian_kl(mu_t: torch.Tensor, std_t: torch.Tensor, mu_s: torch.Tensor, std_s: torch.Tensor,
-                mask: torch.Tensor, per_sample: bool = False) -> torch.Tensor:
+                mask: torch.Tensor, per_sample: bool = False, count: float | None = None) -> torch.Tensor:
     """Mean over valid action slots of KL(N(mu_t, std_t) || N(mu_s, std_s)): over the whole batch, or
-    (``per_sample``) over each row's slots, shape (B,).
+    (``per_sample``) over each row's slots, shape (B,). With ``count`` the batch's sum is divided by it
+    instead of by the batch's own number of valid slots (a data-parallel rank dividing by the count of the
+    global batch, so that averaging the ranks' gradients gives the global mean).
 
     Per slot: log(std_s / std_t) + (std_t^2 + (mu_t - mu_s)^2) / (2 std_s^2) - 1/2; for equal stds this is
     (mu_t - mu_s)^2 / (2 std^2), i.e. a scaled MSE of the means.
@@ -95,6 +97,8 @@ def gaussian_kl(mu_t: torch.Tensor, std_t: torch.Tensor, mu_s: torch.Tensor, std
     m = mask.to(kl.dtype)
     if per_sample:
         return (kl * m).sum(-1) / m.sum(-1).clamp_min(1.0)
+    if count is not None:
+        return (kl * m).sum() / max(float(count), 1.0)
     return (kl * m).sum() / m.sum().clamp_min(1.0)
 
 

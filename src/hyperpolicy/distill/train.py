@@ -162,14 +162,21 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
             losses = []
             student.train()
             n_samples = last_samples if epoch + 1 == epochs else per_epoch
-            for b in range(-(-n_samples // cfg.batch_size)):
-                idx = perm[b * cfg.batch_size: min((b + 1) * cfg.batch_size, n_samples)][rank::world]  # rank's share
+            n_batches = -(-n_samples // cfg.batch_size)
+            report_every = max(1, n_batches // 10) if n_batches >= 20 else 0  # progress inside long epochs
+            for b in range(n_batches):
+                full = perm[b * cfg.batch_size: min((b + 1) * cfg.batch_size, n_samples)]  # the global batch
+                idx = full[rank::world]  # this rank's share
+                # valid action slots of the whole global batch: every rank divides its KL sum by this count and
+                # DDP averages the ranks' gradients, so the update is the one of one process on the global batch
+                # (dividing by a rank's own count weighs samples differently when robots' actuator counts differ)
+                count = float(table.action_mask[data.robot_id[full]].sum()) / world
                 # --------------------------------------------------------------------- STEP
                 obs = batch_obs(data, table, norm_state, idx)
                 mean = model(obs)  # (B, A), padded slots 0
                 mu_t = torch.from_numpy(data.action_mean[idx])
                 std_t = torch.from_numpy(np.where(data.action_std[idx] > 0, data.action_std[idx], 1.0))
-                loss = gaussian_kl(mu_t, std_t, mean, student.log_std.exp(), obs[OBS_ACTION_MASK])
+                loss = gaussian_kl(mu_t, std_t, mean, student.log_std.exp(), obs[OBS_ACTION_MASK], count=count)
                 if not torch.isfinite(loss):
                     raise TrainingDivergedError(f"distill epoch {epoch} batch {b}: loss is {loss.item()}")
                 optimizer.zero_grad(set_to_none=True)
@@ -178,7 +185,16 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
                 if not torch.isfinite(gn):
                     raise TrainingDivergedError(f"distill epoch {epoch} batch {b}: gradient norm is {gn.item()}")
                 optimizer.step()
-                losses.append(loss.item())
+                logged = loss.detach().clone()
+                if world > 1:  # the global batch's mean KL: the mean of the ranks' shares of it
+                    torch.distributed.all_reduce(logged)
+                    logged /= world
+                losses.append(logged.item())
+                if rank == 0 and report_every and (b + 1) % report_every == 0 and b + 1 < n_batches:
+                    el = time.perf_counter() - t0
+                    eta = el / (b + 1) * (n_batches - b - 1)
+                    log(f"[distill] epoch {epoch + 1}/{epochs}: batch {b + 1}/{n_batches}, loss {np.mean(losses):.5f}, "
+                        f"{(b + 1) * cfg.batch_size / el:.0f} samples/s, epoch ETA {eta:.0f} s")
             epoch += 1
             dt = time.perf_counter() - t0
             row = {"epoch": epoch, "loss": float(np.mean(losses)), "samples_per_s": n_samples / dt,
