@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from hyperpolicy.envs.locomotion import LocomotionEnv
 from hyperpolicy.keys import OBS_ACTION_MASK
 from hyperpolicy.morphology.tree import Morphology
 from hyperpolicy.rl.evaluate import load_run
@@ -54,8 +55,6 @@ def make_env(run: Run, robot, steps: int, task: str | None = None, render_size: 
     Raises :class:`RolloutError` when the task's padding or heightmap does not match the policy, and
     the morphology errors (too many limbs for the padding, ...) naming the robot file.
     """
-    from hyperpolicy.envs.locomotion import LocomotionEnv
-
     _check_robot_path(robot)
     task = task or run.task
     config = {**run.task_overrides, "episode_length": max(int(steps), 1)}

@@ -26,7 +26,7 @@ from hyperpolicy.keys import (
     OBS_STATE_MASK,
 )
 from hyperpolicy.runs import Run
-from hyperpolicy.utils.io import sha256_file, torch_threads
+from hyperpolicy.utils.io import atomic_path, sha256_file, torch_threads
 
 
 def _new_manifest(teacher: Run, robot_files: list[Path], n: int, seed: int, env: BatchedLocomotionEnv,
@@ -46,8 +46,6 @@ def _new_manifest(teacher: Run, robot_files: list[Path], n: int, seed: int, env:
 def _save_teacher_normalizer(teacher: Run, out: Path) -> None:
     """The student reuses the teacher's observation normaliser: store it with the data."""
     from safetensors.numpy import save_file
-
-    from hyperpolicy.utils.io import atomic_path
 
     if teacher.obs_norm is None:
         return

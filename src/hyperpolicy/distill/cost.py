@@ -15,9 +15,15 @@ from typing import Any
 import numpy as np
 import torch
 
+from hyperpolicy.distill.export import SpecialistModule, generate_specialist, write_specialist
+from hyperpolicy.distill.students import flops_per_step_mlp, robot_table, student_inputs
+from hyperpolicy.envs.locomotion import LocomotionEnv
+from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.keys import OBS_CONTEXT, OBS_PROPRIO
 from hyperpolicy.nn.flops import count_params, measured_flops
+from hyperpolicy.policies.hyperdistill import HyperDistillNet
 from hyperpolicy.policies.metamorph.model import transformer_analytic_flops
+from hyperpolicy.runtime import Specialist
 from hyperpolicy.utils.tensors import to_torch
 
 __all__ = ["policy_row", "specialist_row", "student_row", "teacher_row", "torch_policy_row",
@@ -38,8 +44,6 @@ def median_us(fn, n: int = 300, warmup: int = 20) -> float:
 
 def robot_obs(robot: str | Path, task: str, task_overrides: dict, bounds) -> dict[str, np.ndarray]:
     """One reset observation of ``robot`` (batch 1)."""
-    from hyperpolicy.envs.locomotion import LocomotionEnv
-
     env = LocomotionEnv(str(robot), task, task_overrides, context_bounds=bounds)
     try:
         obs, _ = env.reset(seed=0)
@@ -119,11 +123,6 @@ def specialist_row(name: str, run, robot: str | Path) -> dict[str, Any]:
     """Cost of a HyperDistill specialist for ``robot``: generation once, then the base MLP only."""
     import onnxruntime as ort
 
-    from hyperpolicy.distill.export import SpecialistModule, generate_specialist, write_specialist
-    from hyperpolicy.distill.students import flops_per_step_mlp, robot_table
-    from hyperpolicy.envs.locomotion.env import load_robot
-    from hyperpolicy.runtime import Specialist
-
     arrays, meta = generate_specialist(run, robot)
     sp = Specialist(arrays, meta)
     module = SpecialistModule(arrays, meta).eval()
@@ -152,10 +151,6 @@ def specialist_row(name: str, run, robot: str | Path) -> dict[str, Any]:
 
 def student_row(name: str, run, robot: str | Path) -> dict[str, Any]:
     """Cost of a distilled student on ``robot`` at batch 1 (HyperDistill: its specialist)."""
-    from hyperpolicy.distill.students import robot_table, student_inputs
-    from hyperpolicy.envs.locomotion.env import load_robot
-    from hyperpolicy.policies.hyperdistill import HyperDistillNet
-
     if isinstance(run.policy.actor, HyperDistillNet):
         return specialist_row(name, run, robot)
     cfg = run.policy.config

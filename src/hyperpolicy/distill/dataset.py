@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from hyperpolicy.envs.normalizer import RunningNormalizer
 from hyperpolicy.utils.io import atomic_path, atomic_write_json, sha256_file
 
 FORMAT = "hyperpolicy.distill/1"
@@ -178,8 +179,6 @@ def load_teacher_normalizer(root: str | os.PathLike):
     """The teacher's :class:`RunningNormalizer` stored with the data (None if the teacher had none)."""
     from safetensors.numpy import load_file
 
-    from hyperpolicy.envs.normalizer import RunningNormalizer
-
     path = Path(root) / "teacher_normalizer.safetensors"
     if not path.exists():
         return None
@@ -196,8 +195,6 @@ def merge_datasets(sources: list[str | os.PathLike], out: str | os.PathLike) -> 
     Robot ids are renumbered; the teachers' normalisers cannot be merged, so one normaliser is fitted on
     all merged states and stored as ``teacher_normalizer.safetensors`` (recorded in the manifest)."""
     from safetensors.numpy import save_file
-
-    from hyperpolicy.envs.normalizer import RunningNormalizer
 
     out = Path(out)
     if (out / "manifest.json").exists():

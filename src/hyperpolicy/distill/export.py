@@ -24,6 +24,7 @@ from torch import nn
 
 from hyperpolicy.distill.students import robot_table
 from hyperpolicy.envs.locomotion.env import load_robot
+from hyperpolicy.envs.locomotion.tasks import make_config
 from hyperpolicy.morphology.features import FeatureExtractor, check_padding
 from hyperpolicy.morphology.mjcf import compile_model
 from hyperpolicy.morphology.tree import MorphologyError
@@ -91,7 +92,6 @@ def generate_specialist(run: Run, robot: str | Path) -> tuple[dict[str, np.ndarr
     arrays.update({"joint_slot": ex.slot.astype(np.int64), "joint_qscale": ex.qscale, "joint_qoffset": ex.qoffset,
                    "action_slot": ex.action_slot.astype(np.int64),
                    "ctrl_mid": (cr[:, 0] + cr[:, 1]) / 2, "ctrl_half": (cr[:, 1] - cr[:, 0]) / 2})
-    from hyperpolicy.envs.locomotion.tasks import make_config
 
     task_cfg = make_config(run.task, run.task_overrides)
     meta = {"format": FORMAT, "robot": morph.name, "source": str(robot), "task": run.task,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from hyperpolicy.morphology.design.mutations import make_mutants
 from hyperpolicy.morphology.tree import Morphology
 
 
@@ -37,8 +38,6 @@ class PDConfig:
 
 def make_pd_robots(train: list[Morphology], config: PDConfig = PDConfig()) -> tuple[list[Morphology], dict]:
     """The PD robot set ((originals +) mutants named ``<robot>-pd<k>``) and the mutation log."""
-    from hyperpolicy.morphology.design.mutations import make_mutants
-
     mutants, ops_log, _ = make_mutants(train, config.variants_per_robot, config.seed, suffix="pd",
                                        mutations=(config.min_mutations, config.max_mutations))
     return (list(train) if config.include_originals else []) + mutants, ops_log

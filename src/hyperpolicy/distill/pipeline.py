@@ -30,6 +30,7 @@ from hyperpolicy.distill.evaluate import evaluate_student
 from hyperpolicy.distill.export import export
 from hyperpolicy.distill.pd import PDConfig, make_pd_robots
 from hyperpolicy.distill.train import KIND, distill, load_student
+from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.morphology.design import (
     check_disjoint,
     generate_robots,
@@ -37,7 +38,7 @@ from hyperpolicy.morphology.design import (
     morphology_hash,
     write_robot_set,
 )
-from hyperpolicy.rl.evaluate import evaluate_policy
+from hyperpolicy.rl.evaluate import evaluate_policy, load_run
 from hyperpolicy.runs import CheckpointError, Run, RunDir, run_episodes, zero_action
 
 Log = Callable[[str], None]
@@ -89,7 +90,6 @@ def check_teacher_robots(teacher_dir: str | Path, robots: Sequence[str]) -> dict
     except (OSError, json.JSONDecodeError) as e:
         raise PipelineError(f"{path}: unreadable training summary ({e})") from e
     expected = summary.get("robots", {})
-    from hyperpolicy.envs.locomotion.env import load_robot
 
     have = {Path(f).stem: morphology_hash(load_robot(f)) for f in robots}
     if expected and have != expected:
@@ -228,8 +228,6 @@ def run_pipeline(cfg: PipelineConfig, log: Log = print, stage: Callable[[str], N
     """training robots -> PD robots -> teacher data -> distillation -> export -> evaluation, each step reusing or
     resuming what ``cfg.work`` already holds. ``stage(text)`` is called as each step starts (for reports)."""
     import time
-
-    from hyperpolicy.rl.evaluate import load_run
 
     work = Path(cfg.work)
     times: dict[str, float] = {}
