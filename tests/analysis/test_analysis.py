@@ -163,7 +163,7 @@ def test_rollout_actions_are_masked_and_deterministic(tiny_run, robot):
 
 
 def test_mp4_without_a_writer_is_a_clear_error(tiny_run, robot, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(rollout_mod, "_mp4_writer_available", lambda: False)
+    monkeypatch.setattr(rollout_mod, "mp4_writer_available", lambda: False)
     out = tmp_path / "walk.mp4"
     assert main(["render-rollout", "--run", str(tiny_run), "--robot", robot, "--out", str(out), "--steps", "2"]) == 2
     assert "walk.mp4: writing MP4 needs the imageio-ffmpeg package" in capsys.readouterr().err

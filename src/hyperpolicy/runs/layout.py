@@ -1,0 +1,162 @@
+"""The layout of a run directory, written down once.
+
+Every trainer (PPO, distillation, and the behaviour-cloning trainers to come) writes the same tree::
+
+    RUN/config.json              the run's full config + "kind" (which trainer wrote it); the architecture
+                                 comes from here on resume and load, never from flags
+    RUN/context_bounds.json      morphology-context scaling of the training robots (locomotion runs)
+    RUN/metrics.jsonl            one JSON row per logged iteration / epoch
+    RUN/tb/                      TensorBoard event files
+    RUN/checkpoints/<name>/      atomic checkpoints (:mod:`hyperpolicy.runs.checkpoint`)
+    RUN/checkpoints/last         text file naming the newest good checkpoint
+
+Nothing else in the package spells these names: code asks a :class:`RunDir`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from hyperpolicy.runs.errors import CheckpointError
+from hyperpolicy.utils.io import atomic_write_json
+
+CONFIG = "config.json"
+CONTEXT_BOUNDS = "context_bounds.json"
+METRICS = "metrics.jsonl"
+TENSORBOARD = "tb"
+CHECKPOINTS = "checkpoints"
+LAST = "last"
+STATE = "state.json"
+
+
+class RunDir:
+    """A run directory: where its files are, what kind of run it is, how far it got."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"RunDir({str(self.path)!r})"
+
+    def __fspath__(self) -> str:
+        return str(self.path)
+
+    # ---- where things are -------------------------------------------------------------------
+    @property
+    def config_path(self) -> Path:
+        return self.path / CONFIG
+
+    @property
+    def context_bounds_path(self) -> Path:
+        return self.path / CONTEXT_BOUNDS
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.path / METRICS
+
+    @property
+    def tb_dir(self) -> Path:
+        return self.path / TENSORBOARD
+
+    @property
+    def checkpoints_dir(self) -> Path:
+        return self.path / CHECKPOINTS
+
+    @property
+    def last_pointer(self) -> Path:
+        return self.checkpoints_dir / LAST
+
+    def checkpoint_path(self, name: str) -> Path:
+        return self.checkpoints_dir / name
+
+    # ---- what it holds ---------------------------------------------------------------------
+    def exists(self) -> bool:
+        """True when a trainer has started this run (its ``config.json`` exists)."""
+        return self.config_path.is_file()
+
+    def read_config(self) -> dict[str, Any]:
+        """``config.json`` as a dict; a missing or corrupt file raises :class:`CheckpointError` naming it."""
+        if self.path.exists() and not self.path.is_dir():
+            raise CheckpointError(f"{self.path}: not a run directory (it is a file)")
+        if not self.config_path.is_file():
+            raise CheckpointError(f"{self.config_path}: not a run (no config.json)")
+        try:
+            raw = json.loads(self.config_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise CheckpointError(f"{self.config_path}: unreadable run config ({e})") from e
+        if not isinstance(raw, dict):
+            raise CheckpointError(f"{self.config_path}: expected a JSON object, got {type(raw).__name__}")
+        return raw
+
+    def write_config(self, kind: str, config: dict[str, Any]) -> None:
+        """Write ``config.json`` (atomically) with the run's ``kind``."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(self.config_path, {"kind": kind, **config})
+
+    def kind(self) -> str:
+        """Which trainer wrote the run: ``ppo`` or ``distill`` (runs written before the field existed are
+        recognised by their config's shape)."""
+        raw = self.read_config()
+        if "kind" in raw:
+            return str(raw["kind"])
+        if "ppo" in raw:
+            return "ppo"
+        if "student" in raw and "data" in raw:
+            return "distill"
+        raise CheckpointError(f"{self.config_path}: cannot tell which trainer wrote this run (no 'kind' field)")
+
+    def require_kind(self, kind: str, what: str) -> dict[str, Any]:
+        """The config of a run of ``kind``; any other run raises a :class:`CheckpointError` saying what it is."""
+        found = self.kind()
+        if found != kind:
+            raise CheckpointError(f"{self.path}: not {what} (it is a '{found}' run)")
+        raw = self.read_config()
+        raw.pop("kind", None)
+        return raw
+
+    def last_checkpoint(self) -> Path | None:
+        """The newest good checkpoint (the ``last`` pointer), or None before the first one is written."""
+        if not self.last_pointer.is_file():
+            return None
+        name = self.last_pointer.read_text().strip()
+        ckpt = self.checkpoint_path(name)
+        if not ckpt.is_dir():
+            raise CheckpointError(f"{self.last_pointer}: points at '{name}', which does not exist")
+        return ckpt
+
+    def last_state(self) -> dict[str, Any] | None:
+        """``state.json`` of the last checkpoint (step counters, ``done``), or None."""
+        ckpt = self.last_checkpoint()
+        if ckpt is None:
+            return None
+        try:
+            return json.loads((ckpt / STATE).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise CheckpointError(f"{ckpt / STATE}: unreadable checkpoint state ({e})") from e
+
+    def is_complete(self) -> bool:
+        """True when the trainer finished the run's whole budget: its last checkpoint says ``done``."""
+        state = self.last_state()
+        return bool(state and state.get("done", False))
+
+    # ---- metrics ---------------------------------------------------------------------------
+    def append_metrics(self, row: dict[str, Any]) -> None:
+        """Add one row to ``metrics.jsonl``."""
+        with open(self.metrics_path, "a") as f:
+            f.write(json.dumps(row) + "\n")
+
+    def read_metrics(self) -> list[dict[str, Any]]:
+        """All rows of ``metrics.jsonl`` (empty list if there is none); a corrupt line names the file."""
+        if not self.metrics_path.is_file():
+            return []
+        rows = []
+        for i, line in enumerate(self.metrics_path.read_text().splitlines(), 1):
+            if line.strip():
+                try:
+                    rows.append(json.loads(line))
+                except json.JSONDecodeError as e:
+                    raise CheckpointError(f"{self.metrics_path}:{i}: corrupt metrics row ({e})") from e
+        return rows
