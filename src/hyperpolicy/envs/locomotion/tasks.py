@@ -7,7 +7,7 @@ per reward term. The env sums the terms and logs each one as ``info["reward/<ter
 >>> cfg = default_config("variable_terrain")
 >>> cfg = make_config("flat", episode_length=500)
 
-Registered tasks (REFERENCE section 2): ``flat``, ``incline``, ``exploration``, ``variable_terrain``,
+Registered tasks (the MetaMorph tasks, Gupta et al., 2022, and thesis ch. 4): ``flat``, ``incline``, ``exploration``, ``variable_terrain``,
 ``obstacles``.
 """
 
@@ -48,7 +48,7 @@ def _positive(cfg: Any, *names: str) -> None:
 
 @dataclass(frozen=True)
 class LocomotionConfig:
-    """Fields shared by all locomotion tasks (defaults from REFERENCE section 2)."""
+    """Fields shared by all locomotion tasks (defaults from the MetaMorph code, Gupta et al., 2022)."""
 
     frame_skip: int = 4
     """Physics steps per control step (control dt = frame_skip * timestep = 0.02 s)."""

@@ -1,6 +1,7 @@
 """The UNIMAL design space: parameter sets, the generator config and the geometry conventions.
 
-Conventions (read off the 100 real UNIMAL training robots, see REFERENCE §2):
+Conventions (read off the 100 real UNIMAL training robots; the UNIMAL design space of DERL, Gupta et al.,
+2021, and its released code):
 
 - A limb points along the unit direction ``d(theta, phi) = (sin phi cos theta, sin phi sin theta,
   cos phi)`` with azimuth ``theta`` a multiple of 45 deg and polar angle ``phi`` in {90, 135, 180} deg
