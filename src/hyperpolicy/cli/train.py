@@ -37,9 +37,10 @@ def register(sub) -> None:
     from hyperpolicy.policies import POLICIES, PRESETS
 
     p = sub.add_parser("train", help="train a morphology-control policy with PPO")
-    p.add_argument("--policy", choices=sorted(POLICIES), required=True)
+    p.add_argument("--policy", choices=sorted(POLICIES), default=None, help="required unless --resume")
     p.add_argument("--task", choices=list_tasks(), default="flat")
-    p.add_argument("--robots", required=True, help="robot set dir (xml/ + metadata/), folder of XMLs or a file")
+    p.add_argument("--robots", default=None,
+                   help="robot set dir (xml/ + metadata/), folder of XMLs or a file; required unless --resume")
     p.add_argument("--preset", choices=PRESETS, default="cpu", help="model size preset (default %(default)s)")
     p.add_argument("--ppo-preset", choices=("cpu", "thesis"), default=None,
                    help="PPO schedule: 'thesis' = the reference run for the task (32 x 2560 steps per iteration, "
@@ -86,6 +87,9 @@ def train_cmd(args) -> int:
         if cfg is None:
             raise CLIError(f"--resume: {out} holds no run (no config.json)")
     else:
+        missing = [flag for flag in ("--policy", "--robots") if getattr(args, flag[2:]) is None]
+        if missing:
+            raise CLIError(f"{' and '.join(missing)} {'is' if len(missing) == 1 else 'are'} required (unless --resume)")
         overrides = _json_arg(args.policy_config, "--policy-config")
         for flag in ("fa", "hn"):
             if getattr(args, flag) is not None:
