@@ -14,6 +14,16 @@ import sys
 COMMAND_MODULES = ("quickstart", "robots", "train", "distill", "demos", "bench", "analysis")
 
 
+def package_version() -> str:
+    """The installed distribution's version (``pyproject.toml``), or a note when running from a bare source tree."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("hyperpolicy")
+    except PackageNotFoundError:
+        return "unknown (not installed; pip install -e . records the version)"
+
+
 class CLIError(Exception):
     """A user-facing error: printed without a traceback, exit code 2."""
 
@@ -23,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="hyperpolicy",
         description="Generalist robot policies with hypernetworks.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
         module = importlib.import_module(f"hyperpolicy.cli.{name}")
