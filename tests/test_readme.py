@@ -313,10 +313,13 @@ def test_readme_outputs_are_gitignored():
 
 
 def test_readme_benchmark_times_match_results():
-    """The README's "~N min" of each benchmark is the wall time that benchmark recorded in docs/results/."""
+    """The "~N min" of each benchmark, in the README and its --help, is the wall time it recorded in docs/results/."""
+    bench = _parser()._subparsers._group_actions[0].choices["bench"]
+    rows = {row.dest: row.help for row in bench._subparsers._group_actions[0]._choices_actions}
     for name in ("modumorph", "hyperdistill"):
+        measured = round(json.loads((REPO / "docs" / "results" / f"{name}.json").read_text())["total_minutes"])
         line = next(x for x in readme_lines() if x.startswith(f"hyperpolicy bench {name} "))
-        m = re.search(r"~(\d+) min", line)
-        assert m, f"README 'bench {name}' gives no '~N min': {line}"
-        measured = json.loads((REPO / "docs" / "results" / f"{name}.json").read_text())["total_minutes"]
-        assert int(m.group(1)) == round(measured), f"README says ~{m.group(1)} min, {name}.json {measured:.1f} min"
+        for where, text in (("README", line), ("--help", rows[name])):
+            m = re.search(r"~(\d+) min", text)
+            assert m, f"{where} of 'bench {name}' gives no '~N min': {text}"
+            assert int(m.group(1)) == measured, f"{where} says ~{m.group(1)} min, {name}.json {measured} min"

@@ -12,6 +12,8 @@ import sys
 
 # Modules under hyperpolicy.cli that add subcommands, in the order shown by --help.
 COMMAND_MODULES = ("quickstart", "robots", "train", "distill", "demos", "bench", "analysis")
+# In a command group's help, replaced by the names of the subcommands it registered.
+SUBCOMMANDS = "{subcommands}"
 
 
 def package_version() -> str:
@@ -38,7 +40,19 @@ def build_parser() -> argparse.ArgumentParser:
     for name in COMMAND_MODULES:
         module = importlib.import_module(f"hyperpolicy.cli.{name}")
         module.register(sub)
+    _list_subcommands(sub)
     return parser
+
+
+def _list_subcommands(sub: argparse._SubParsersAction) -> None:
+    """Fill ``{subcommands}`` in each command group's one-line help with the subcommands it registered."""
+    for row in sub._choices_actions:  # the rows of the COMMAND list in --help
+        group = sub.choices[row.dest]
+        names = [c for a in group._actions if isinstance(a, argparse._SubParsersAction) for c in a.choices]
+        if row.help and SUBCOMMANDS in row.help:
+            if not names:
+                raise AssertionError(f"'{row.dest}' help names {SUBCOMMANDS} but it has no subcommands")
+            row.help = row.help.replace(SUBCOMMANDS, ", ".join(names))
 
 
 def main(argv: list[str] | None = None) -> int:

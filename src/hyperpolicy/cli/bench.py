@@ -15,7 +15,7 @@ BENCH_MODULES = ("hyperpolicy.bench.env", "hyperpolicy.bench.data", "hyperpolicy
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "bench",
-        help="benchmarks (env, data, modumorph, hyperdistill)",
+        help="benchmarks: {subcommands}",
         description="Benchmarks; results are JSON (+ Markdown/PNG for docs).",
     )
     sub = p.add_subparsers(dest="bench", metavar="BENCHMARK", required=True)
