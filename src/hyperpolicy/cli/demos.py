@@ -160,9 +160,11 @@ def _view(args: argparse.Namespace) -> int:
     if key not in meta.image_keys:
         raise CLIError(f"--camera {args.camera}: not in {meta.image_keys}")
     frames = read_episode_images(meta, args.episode, key)  # (T, H, W, C) uint8
+    shown = len(frames)
     if suffix == ".png":
         idx = np.linspace(0, len(frames) - 1, num=min(args.frames, len(frames))).round().astype(int)
         strip = np.concatenate([frames[i] for i in idx], axis=1)  # (H, n*W, C)
+        shown = len(idx)
         with atomic_path(args.out, suffix=".png") as tmp:
             Image.fromarray(strip).save(tmp, format="PNG")
     else:
@@ -176,7 +178,8 @@ def _view(args: argparse.Namespace) -> int:
                 duration=max(20, int(1000 / meta.fps)),
                 loop=0,
             )
-    print(f"wrote {args.out} ({len(frames)} frames of episode {args.episode}, {key})")
+    which = f"{shown} of the {len(frames)}" if shown < len(frames) else f"all {len(frames)}"
+    print(f"wrote {args.out} ({which} frames of episode {args.episode}, {key})")
     return 0
 
 

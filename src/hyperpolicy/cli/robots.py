@@ -11,7 +11,7 @@ from hyperpolicy.cli import CLIError
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("robots", help="UNIMAL-like robot sets: generate, mutate, variants, info")
+    parser = subparsers.add_parser("robots", help="UNIMAL-like robot sets: {subcommands}")
     sub = parser.add_subparsers(dest="robots_command", metavar="SUBCOMMAND", required=True)
 
     p = sub.add_parser("generate", help="generate N random robots into a robot set")
@@ -186,7 +186,7 @@ def cmd_info(args) -> int:
         print(robot.tree_str())
         try:
             pairs = [tuple(robot.limbs[i].name for i in g) for g in symmetric_groups(robot) if len(g) == 2]
-            print(f"symmetric pairs: {', '.join('/'.join(p) for p in pairs) or 'none'}")
+            print(f"symmetric pairs: {', '.join(f'({a}, {b})' for a, b in pairs) or 'none'}")
         except MorphologyError as e:
             print(f"symmetric pairs: unknown ({e})")
     if len(robots) > 1:
