@@ -30,7 +30,7 @@ MAIN_STUDENTS = ("hyperdistill", "modumorph", "tf_compressed", "modumorph_compre
 
 def register(sub) -> None:
     p = sub.add_parser("hyperdistill", help="teacher vs HyperDistill specialists: cost, returns, ablations "
-                                                 "(~23 min after bench modumorph, whose teachers it reuses)")
+                                                 "(~1 h after bench modumorph, whose teachers it reuses)")
     p.add_argument("--json", required=True)
     p.add_argument("--work", default="runs/bench_hyperdistill")
     p.add_argument("--docs", default="docs/results")
