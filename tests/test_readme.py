@@ -273,7 +273,7 @@ def test_readme_commands(tmp_path):
                          timeout=120)
     assert res.returncode == 0, f"the README's python example failed:\n{res.stderr[-3000:]}"
     assert "torso" in res.stdout  # it printed the ant's limb tree
-    assert sorted(set(parsed_only)) == sorted(SKIP) + ["robots info"]
+    assert set(parsed_only) == set(SKIP) | {"robots info"}  # robots info: test_readme_unimal_commands
     assert len(ran) >= 20
 
 
