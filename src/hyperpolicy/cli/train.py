@@ -38,11 +38,13 @@ def register(sub) -> None:
                        description="Every field of the run's configs has a flag (help: the field's docstring). "
                                    "Precedence: preset < JSON option (--ppo-config ...) < flag.")
     add_config_flags(p, TrainConfig, extra={
-        "policy": {"choices": sorted(POLICIES)},
+        "policy": {"choices": sorted(POLICIES), "required": False, "default": None,
+                   "help": "Registered policy to train (required unless --resume)."},
         "task": {"choices": list_tasks(), "required": False, "default": "flat", "help": "Registered locomotion task "
                  "(default %(default)s)."},
-        "robots": {"nargs": None, "type": str, "metavar": "PATH",
-                   "help": "Robot set dir (xml/ + metadata/), folder of XMLs or a file: the training pool."},
+        "robots": {"nargs": None, "type": str, "metavar": "PATH", "required": False, "default": None,
+                   "help": "Robot set dir (xml/ + metadata/), folder of XMLs or a file: the training pool "
+                           "(required unless --resume)."},
         "preset": {"choices": PRESETS, "help": "Model size preset (default %(default)s).", "default": "cpu"},
         "seed": {"default": 0, "help": "Seed of the run (default %(default)s)."},
     })
@@ -86,6 +88,9 @@ def train_config(args) -> TrainConfig:
     from hyperpolicy.rl.config import PPO_PRESETS, PPOConfig, TrainConfig
     from hyperpolicy.utils.config import ConfigFlagError, config_from_dict
 
+    missing = [flag for flag in ("--policy", "--robots") if getattr(args, flag[2:]) is None]
+    if missing:
+        raise CLIError(f"{' and '.join(missing)} {'is' if len(missing) == 1 else 'are'} required (unless --resume)")
     flags = args.config_flags
     try:
         policy = {**json_arg(args.policy_config, "--policy-config"), **flags["policy"].values(args, args.policy)}

@@ -7,7 +7,8 @@ per reward term. The env sums the terms and logs each one as ``info["reward/<ter
 >>> cfg = default_config("variable_terrain")
 >>> cfg = make_config("flat", episode_length=500)
 
-Registered tasks (the MetaMorph tasks, Gupta et al., 2022, and thesis ch. 4): ``flat``, ``incline``, ``exploration``, ``variable_terrain``,
+Registered tasks (the MetaMorph tasks, Gupta et al., 2022, and thesis ch. 4):
+``flat``, ``incline``, ``exploration``, ``variable_terrain``,
 ``obstacles``.
 """
 
