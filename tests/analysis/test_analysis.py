@@ -20,8 +20,8 @@ TINY = '{"d_model": 16, "n_layers": 1, "n_heads": 2, "d_ff": 32}'
 
 
 @pytest.fixture(scope="module")
-def robot(unimal_files) -> str:
-    return str(unimal_files[0])
+def robot(robot_files) -> str:
+    return robot_files[0]
 
 
 @pytest.fixture(scope="module")

@@ -19,9 +19,9 @@ EPISODE = {"episode_length": 30}
 
 
 @pytest.fixture(scope="session")
-def robots(unimal_files) -> list[str]:
-    """Three training robots and one held-out robot (never in the data)."""
-    return [str(f) for f in unimal_files[:4]]
+def robots(robot_files) -> list[str]:
+    """Three training robots and one held-out robot (never in the data), all generated."""
+    return robot_files[:4]
 
 
 @pytest.fixture(scope="session")

@@ -9,7 +9,7 @@ import gymnasium
 import numpy as np
 import pytest
 
-from conftest import unimal_xml_files
+from conftest import generated_robot_files
 from hyperpolicy.envs.locomotion import (
     OBS_ACTION_MASK,
     OBS_CONTEXT,
@@ -22,9 +22,9 @@ from hyperpolicy.envs.locomotion import (
 from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
 from hyperpolicy.morphology.mjcf import from_mjcf
 
-UNIMAL = unimal_xml_files()
+GEN = generated_robot_files()  # UNIMAL-like robots from the design space
 HOPPER = os.path.join(os.path.dirname(gymnasium.__file__), "envs/mujoco/assets/hopper.xml")
-POOL = [UNIMAL[0], UNIMAL[10], UNIMAL[20], HOPPER, UNIMAL[30], UNIMAL[40]]  # P = 6 > N = 4
+POOL = [GEN[0], GEN[1], GEN[2], HOPPER, GEN[3], GEN[4]]  # P = 6 > N = 4
 
 
 def _actions(env, rng):
@@ -84,8 +84,8 @@ def test_auto_reset_gives_the_final_observation_and_truncation_flags():
 def test_final_obs_matches_a_single_env_episode():
     # env 0 of the batch replayed by a single env with the same random stream: the slot generator
     # first draws the robot (one uniform), then the reset noise
-    batch = BatchedLocomotionEnv([UNIMAL[3]], num_envs=2, episode_length=8)
-    single = LocomotionEnv(UNIMAL[3], episode_length=8)
+    batch = BatchedLocomotionEnv([GEN[3]], num_envs=2, episode_length=8)
+    single = LocomotionEnv(GEN[3], episode_length=8)
     batch.reset(seed=5)
     slot_rng = np.random.default_rng(np.random.SeedSequence(5).spawn(2)[0])
     slot_rng.random()
@@ -174,17 +174,30 @@ def test_pool_models_are_compiled_once_per_process(monkeypatch):
 
 
 def test_robot_names_and_padding():
-    env = BatchedLocomotionEnv(POOL, num_envs=2)
+    env = BatchedLocomotionEnv(POOL, num_envs=len(POOL), num_workers=0, fixed_robots=list(range(len(POOL))))
     assert env.robot_names == [from_mjcf(p).name for p in POOL]
+    obs, _ = env.reset(seed=0)
+    for i, p in enumerate(POOL):  # slot i holds robot i: its limbs first, then zero padding
+        m = from_mjcf(p)
+        n = m.num_limbs
+        assert obs[OBS_LIMB_MASK][i].tolist() == [True] * n + [False] * (12 - n)
+        assert obs[OBS_ACTION_MASK][i].sum() == m.num_actuators and not obs[OBS_ACTION_MASK][i][2 * n:].any()
+        for k in (OBS_PROPRIO, OBS_CONTEXT, OBS_STATE_MASK):
+            assert not obs[k][i][n:].any(), k
+            assert obs[k][i][:n].any(axis=-1).all(), k  # every real limb carries features
 
 
 @pytest.mark.parametrize("task", ["variable_terrain", "obstacles"])
 def test_batched_heightmaps_equal_the_single_env_ones(task):
-    env = BatchedLocomotionEnv(POOL, num_envs=3, task=task, episode_length=4)
+    # a short start flat so that the 4 m the grid looks ahead reach the relief from the first step
+    config = {"start_flat": 0.5, "flat_half_length": (0.2, 0.5)} if task == "variable_terrain" else {}
+    env = BatchedLocomotionEnv(POOL, num_envs=3, task=task, config=config, episode_length=4)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
+    relief = 0.0
     for _ in range(6):  # crosses an episode end: terrains regenerated into the stacked grids
         obs, *_ = env.step(_actions(env, rng))
         for i, sim in enumerate(env.sims()):
             np.testing.assert_allclose(obs[OBS_HEIGHTMAP][i], sim.heightmap(), atol=1e-6)
-    assert np.abs(obs[OBS_HEIGHTMAP]).max() > 0
+        relief = max(relief, np.abs(obs[OBS_HEIGHTMAP]).max())
+    assert relief > 0.05  # the grids saw terrain, not only the flat start

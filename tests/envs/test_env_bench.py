@@ -6,16 +6,13 @@ import json
 import os
 import shutil
 
-from conftest import unimal_xml_files
 from hyperpolicy.cli import main
 
-UNIMAL = unimal_xml_files()
 
-
-def test_bench_env_writes_json_markdown_and_plot(tmp_path):
+def test_bench_env_writes_json_markdown_and_plot(robot_files, tmp_path):
     robots = tmp_path / "robots"
     robots.mkdir()
-    for p in UNIMAL[:2]:
+    for p in robot_files[:2]:
         shutil.copy(p, robots)
     out = tmp_path / "bench.json"
     rc = main(

@@ -32,8 +32,8 @@ def _rollout(robots, task, workers, restore_at=None, steps=70):
 
 @pytest.mark.parametrize("task,workers", [("flat", 0), ("variable_terrain", 0), ("exploration", 0),
                                           ("obstacles", 0), ("variable_terrain", 2)])
-def test_get_set_state_continues_bit_identically(unimal_files, task, workers):
-    robots = [str(f) for f in unimal_files[:3]]
+def test_get_set_state_continues_bit_identically(robot_files, task, workers):
+    robots = robot_files[:3]
     straight = _rollout(robots, task, workers)
     resumed = _rollout(robots, task, workers, restore_at=40)  # mid-episode (episodes of 25 steps)
     for t, (a, b) in enumerate(zip(straight, resumed)):
@@ -43,8 +43,8 @@ def test_get_set_state_continues_bit_identically(unimal_files, task, workers):
             np.testing.assert_array_equal(x, y, err_msg=f"step {t}")
 
 
-def test_set_state_refuses_another_env(unimal_files):
-    robots = [str(f) for f in unimal_files[:3]]
+def test_set_state_refuses_another_env(robot_files):
+    robots = robot_files[:3]
     with BatchedLocomotionEnv(robots, 2, "flat", num_workers=0) as env:
         env.reset(seed=0)
         state = env.get_state()
@@ -52,8 +52,8 @@ def test_set_state_refuses_another_env(unimal_files):
         other.set_state(state)
 
 
-def test_fixed_robots_assign_each_slot(unimal_files):
-    robots = [str(f) for f in unimal_files[:3]]
+def test_fixed_robots_assign_each_slot(robot_files):
+    robots = robot_files[:3]
     fixed = [2, 0, 1, 2]
     with BatchedLocomotionEnv(robots, 4, "flat", {"episode_length": 5}, num_workers=0, fixed_robots=fixed) as env:
         _, info = env.reset(seed=0)

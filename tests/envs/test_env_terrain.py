@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from conftest import unimal_xml_files
+from conftest import generated_robot_files
 from hyperpolicy.envs.locomotion import (
     OBS_HEIGHTMAP,
     LocomotionEnv,
@@ -20,7 +20,7 @@ from hyperpolicy.envs.locomotion import (
 from hyperpolicy.envs.locomotion.batched import BatchedLocomotionEnv
 from hyperpolicy.morphology.tree import MorphologyError
 
-UNIMAL = unimal_xml_files()
+UNIMAL = generated_robot_files()  # UNIMAL-like robots from the design space (no external files needed)
 
 
 def _ray_heights(env: LocomotionEnv, x: np.ndarray, y: np.ndarray) -> np.ndarray:

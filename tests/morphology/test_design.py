@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import glob
 import math
-from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 
-from conftest import unimal_xml_files
+from conftest import UNIMAL_SKIP_REASON, unimal_xml_files
 from hyperpolicy.morphology import compile_model, diff, from_mjcf, to_mjcf
 from hyperpolicy.morphology.design import (
     OPERATORS,
@@ -31,8 +29,7 @@ from hyperpolicy.morphology.design import (
 from hyperpolicy.morphology.design.geometry import segment_distance
 from hyperpolicy.morphology.design.space import JOINT_RANGES_DEG, direction, joint_axes
 
-UNIMAL = str(Path(unimal_xml_files()[0]).parents[1])
-REAL_FILES = sorted(glob.glob(f"{UNIMAL}/xml/*.xml"))[:6]
+REAL_FILES = unimal_xml_files()[:6]  # [] without the real robots: the tests using them skip
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +40,7 @@ def robots():
 @pytest.fixture(scope="module")
 def real_robots():
     if not REAL_FILES:
-        pytest.skip(f"no UNIMAL robots under {UNIMAL}")
+        pytest.skip(UNIMAL_SKIP_REASON)
     return [load_robot(f) for f in REAL_FILES]
 
 

@@ -35,8 +35,8 @@ def _sim(morph):
     return model, mujoco.MjData(model)
 
 
-def test_state_matches_finite_differences(unimal_files):
-    morph = from_mjcf(unimal_files[3])
+def test_state_matches_finite_differences(robot_files):
+    morph = from_mjcf(robot_files[3])
     model, data = _sim(morph)
     fe = FeatureExtractor(morph, model)
     rng = np.random.default_rng(1)
@@ -64,8 +64,8 @@ def test_state_matches_finite_differences(unimal_files):
     assert not s[morph.num_limbs:].any(), "padded limbs must be zero"
 
 
-def test_qpos_is_normalised_by_range(unimal_files):
-    morph = from_mjcf(unimal_files[0])
+def test_qpos_is_normalised_by_range(robot_files):
+    morph = from_mjcf(robot_files[0])
     model, data = _sim(morph)
     fe = FeatureExtractor(morph, model)
     for where, expected in (("lo", -1.0), ("hi", 1.0)):
@@ -82,8 +82,8 @@ def test_qpos_is_normalised_by_range(unimal_files):
                 assert s[i, 13 + 2 * k] == 0.0
 
 
-def test_context_layout_and_masks(unimal_files):
-    morph = from_mjcf(unimal_files[0])
+def test_context_layout_and_masks(robot_files):
+    morph = from_mjcf(robot_files[0])
     ctx = limb_context(morph)
     mk = masks(morph)
     assert ctx.shape == (12, 35)
@@ -122,8 +122,8 @@ def test_absolute_positions_compose_frames():
     np.testing.assert_allclose(pos, [[0, 0, 0], [1, 0, 0], [1, 1, 0]], atol=1e-7)
 
 
-def test_too_many_limbs_for_padding_names_the_file(unimal_files):
-    big = max((from_mjcf(f) for f in unimal_files), key=lambda m: m.num_limbs)
+def test_too_many_limbs_for_padding_names_the_file(robot_files):
+    big = max((from_mjcf(f) for f in robot_files), key=lambda m: m.num_limbs)
     with pytest.raises(MorphologyError, match="too many limbs") as info:
         check_padding(big, max_limbs=big.num_limbs - 1, max_joints=2)
     assert big.metadata["source"] in str(info.value)
@@ -131,8 +131,8 @@ def test_too_many_limbs_for_padding_names_the_file(unimal_files):
         limb_context(from_mjcf(gym_asset("humanoid")), max_limbs=16)
 
 
-def test_context_bounds_fit_scale_save_load(unimal_files, tmp_path):
-    robots = [from_mjcf(f) for f in unimal_files[:30]]
+def test_context_bounds_fit_scale_save_load(robot_files, tmp_path):
+    robots = [from_mjcf(f) for f in robot_files]
     cb = ContextBounds.fit(robots)
     for m in robots:
         scaled = cb.scale(limb_context(m), masks(m).context)

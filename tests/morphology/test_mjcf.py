@@ -88,8 +88,8 @@ def test_units_are_radians_and_gear_linked():
     assert math.isclose(leg.mass, 500 * math.pi * 0.05**2 * (4 / 3 * 0.05 + 0.3))
 
 
-def test_tree_str_lists_every_limb(unimal_files):
-    m = from_mjcf(unimal_files[0])
+def test_tree_str_lists_every_limb(robot_files):
+    m = from_mjcf(robot_files[0])
     text = m.tree_str()
     for limb in m.limbs:
         assert limb.name in text

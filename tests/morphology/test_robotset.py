@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import json
-import os
-from pathlib import Path
 
 import pytest
 
-from conftest import unimal_xml_files
+from conftest import find_unimal_dir, requires_unimal
 from hyperpolicy.morphology import from_mjcf, to_mjcf
 from hyperpolicy.morphology.design import (
     DesignConfig,
@@ -21,7 +19,7 @@ from hyperpolicy.morphology.design import (
 )
 from hyperpolicy.utils.io import sha256_file
 
-UNIMAL = str(Path(unimal_xml_files()[0]).parents[1])
+UNIMAL = find_unimal_dir()  # None without the real robots
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +80,7 @@ def test_manifest_detects_edited_file(tmp_path, robots):
         load_robot_set(out)
 
 
-@pytest.mark.skipif(not os.path.isdir(UNIMAL), reason="UNIMAL robots not available")
+@requires_unimal
 def test_loads_unimal_release_without_manifest():
     robots = load_robot_set(UNIMAL)
     assert len(robots) == 100

@@ -31,8 +31,8 @@ def tiny_config(robots, policy="modumorph", **ppo):
 
 
 @pytest.fixture(scope="module")
-def robots(unimal_files):
-    return [str(f) for f in unimal_files[:2]]
+def robots(robot_files):
+    return robot_files[:2]
 
 
 def _weights(run):
