@@ -16,10 +16,10 @@ from conftest import gym_asset
 from hyperpolicy.cli import main
 from hyperpolicy.distill.config import DistillConfig
 from hyperpolicy.distill.dataset import DistillDataError, load_dataset, read_manifest
-from hyperpolicy.distill.evaluate import evaluate_student
+from hyperpolicy.distill.evaluate import evaluate_student, imitation_kl
 from hyperpolicy.distill.export import SpecialistModule, export, generate_specialist, load_safetensors_specialist
 from hyperpolicy.distill.pd import PDConfig, make_pd_robots
-from hyperpolicy.distill.students import gaussian_kl, robot_table
+from hyperpolicy.distill.students import StudentPolicy, gaussian_kl, robot_table
 from hyperpolicy.distill.train import distill, load_student
 from hyperpolicy.envs.locomotion import LocomotionEnv
 from hyperpolicy.envs.locomotion.env import load_robot
@@ -54,6 +54,15 @@ def random_obs(n_limbs=(5, 8, 5, 7), seed=0):
     am = lm[:, :, None].expand(B, L, J).reshape(B, -1)
     return {OBS_PROPRIO: torch.randn(B, L, S, generator=g) * lm[..., None], OBS_CONTEXT: ctx, OBS_LIMB_MASK: lm,
             OBS_ACTION_MASK: am, OBS_PARENT: parent}
+
+
+def untrained(run_dir):
+    """The run's student with freshly initialised weights (seed 0): the imitation KL before training."""
+    run = load_student(run_dir)
+    torch.manual_seed(0)
+    fresh = StudentPolicy(run.student.policy_name, run.student.config, run.student.log_std)
+    run.student.load_state_dict(fresh.state_dict())
+    return run
 
 
 # ---- exact maths --------------------------------------------------------------------------------
@@ -224,7 +233,13 @@ def test_corrupt_or_malformed_data_gives_clear_errors(data_dir, tmp_path):
 # ---- training -----------------------------------------------------------------------------------
 def test_distill_learns_checkpoints_and_resumes_exactly(data_dir, student_dir, tmp_path):
     rows = [json.loads(line) for line in (student_dir / "metrics.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in rows] == [1, 2] and all(np.isfinite(r["loss"]) for r in rows)
+    assert [r["epoch"] for r in rows] == [1, 2]
+    # learns: the loss falls (0.55 -> 0.22 measured) and the KL to the teacher is well below an untrained
+    # student's (0.17 vs 0.82 measured)
+    assert rows[1]["loss"] < 0.7 * rows[0]["loss"], rows
+    kl, kl0 = imitation_kl(load_student(student_dir), data_dir)["mean_kl"], imitation_kl(untrained(student_dir),
+                                                                                          data_dir)["mean_kl"]
+    assert kl < 0.5 * kl0, (kl, kl0)
     assert (student_dir / "checkpoints" / "last").read_text().strip() == "epoch_00002"
     assert list((student_dir / "tb").glob("events.out.tfevents.*"))
     cfg = DistillConfig.load(student_dir / "config.json")
@@ -242,13 +257,22 @@ def test_distill_learns_checkpoints_and_resumes_exactly(data_dir, student_dir, t
 
 @pytest.mark.parametrize("student", ["multi_robot_mlp", "tf_compressed"])
 def test_every_student_trains_with_the_same_loop(data_dir, robots, student, tmp_path):
-    cfg = DistillConfig(data=str(data_dir), student=student, epochs=1, batch_size=48,
+    cfg = DistillConfig(data=str(data_dir), student=student, epochs=3, batch_size=48, lr=1e-3,
                         student_overrides={"hidden": (32,)} if student == "multi_robot_mlp" else
                         {"d_model": 16, "n_layers": 1, "d_ff": 32},
                         eval_robots=tuple(robots[:1]), heldout_robots=tuple(robots[3:4]))
     run = distill(cfg, tmp_path / student, log=lambda s: None)
-    row = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
-    assert np.isfinite(row["eval/train_return"]) and np.isfinite(row["eval/heldout_return"])
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    # learns (measured: loss 0.24 -> 0.09 and KL 0.07 vs 0.29 untrained for the MLP; 0.65 -> 0.41 and
+    # 0.35 vs 0.69 for the compressed transformer)
+    assert rows[-1]["loss"] < 0.8 * rows[0]["loss"], [r["loss"] for r in rows]
+    kl, kl0 = imitation_kl(load_student(run), data_dir)["mean_kl"], imitation_kl(untrained(run), data_dir)["mean_kl"]
+    assert kl < 0.7 * kl0, (kl, kl0)
+    # the logged evaluations are the student's returns on those robots
+    trained = load_student(run)
+    assert "eval/train_return" not in rows[0]  # only at the end (eval_every=0)
+    assert rows[-1]["eval/train_return"] == pytest.approx(evaluate_student(trained, robots[:1])["mean_return"])
+    assert rows[-1]["eval/heldout_return"] == pytest.approx(evaluate_student(trained, robots[3:4])["mean_return"])
 
 
 def test_ddp_two_processes_keep_parameters_identical(data_dir, tmp_path):
@@ -291,9 +315,15 @@ def test_runtime_equals_student_on_an_unseen_robot(student, robots, tmp_path):
         with torch.no_grad():
             ref = student.student.action_mean(o)[0].numpy().reshape(L, J)[:n]
         assert np.abs(sp.forward(state) - ref).max() <= 1e-5
+        # the runtime's controls are what the env writes for the same (padded, masked) action, per actuator
         ctrl = sp.act(env.data)
         assert ctrl.shape == (len(meta["actuator_names"]),)
-        obs, *_ = env.step(rng.uniform(-1, 1, obs[OBS_ACTION_MASK].shape) * obs[OBS_ACTION_MASK])
+        action = np.zeros(L * J, np.float32)
+        action[: n * J] = np.clip(ref.reshape(-1) + rng.normal(0, 0.3, n * J), -1, 1)  # the student, perturbed
+        action *= obs[OBS_ACTION_MASK]
+        expected = sp.controls(action.reshape(L, J)[:n])
+        obs, *_ = env.step(action)
+        np.testing.assert_allclose(env.data.ctrl[sp.actuator_ids], expected, atol=1e-6)
     env.close()
 
 
@@ -372,7 +402,9 @@ def test_cli_pd_collect_distill_export(teacher_dir, robots, tmp_path, capsys):
     assert "humanoid" in capsys.readouterr().err
     assert main(["imitation", "--run", str(tmp_path / "run"), "--data", str(tmp_path / "data"),
                  "--json", str(tmp_path / "kl.json")]) == 0
-    assert json.loads((tmp_path / "kl.json").read_text())["mean_kl"] >= 0
+    kl = json.loads((tmp_path / "kl.json").read_text())
+    assert kl["mean_kl"] == pytest.approx(imitation_kl(load_student(tmp_path / "run"), tmp_path / "data")["mean_kl"])
+    assert kl["mean_kl"] > 0  # one epoch on 64 samples does not imitate the teacher exactly
     assert main(["distill", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "r2")]) == 2
 
 
@@ -395,14 +427,30 @@ def test_height_map_task_end_to_end(robots, tmp_path):
 
     from .conftest import TINY_TF
 
+    # a short start flat, so that the 4 m the height map looks ahead reach the relief from the first step
+    terrain = {"episode_length": 20, "start_flat": 0.5, "flat_half_length": (0.2, 0.5)}
     cfg = TrainConfig(policy="metamorph_star", task="variable_terrain", robots=tuple(robots[:2]), seed=0,
-                      policy_overrides=dict(TINY_TF), task_overrides={"episode_length": 20},
+                      policy_overrides=dict(TINY_TF), task_overrides=terrain,
                       ppo=PPOConfig(total_steps=32, num_envs=2, rollout_steps=16, epochs=1, minibatch_size=16,
                                     checkpoint_every=1, warmup_iters=1, num_workers=0))
     teacher = load_run(train(cfg, tmp_path / "t", log=lambda s: None))
     data = collect(teacher, robots[:2], 16, tmp_path / "d", envs_per_robot=2, progress=False, log=lambda s: None)
     d = load_dataset(data)
     assert d.heightmap is not None and d.heightmap.shape == (32, 1410)
+    assert np.abs(d.heightmap).max() > 0.05  # the stored maps see the terrain
+    # the stored height map is the one the teacher saw: with it the teacher reproduces the stored mean
+    env = LocomotionEnv(robots[0], "variable_terrain", terrain, context_bounds=teacher.bounds)
+    obs, _ = env.reset(seed=0)
+    env.close()
+    rows = np.flatnonzero(d.robot_id == 0)[:6]
+    o = {key: np.repeat(v[None], len(rows), 0) for key, v in obs.items()}
+    o[OBS_PROPRIO], o[OBS_HEIGHTMAP] = d.state[rows], d.heightmap[rows]
+    with torch.no_grad():
+        mean = teacher.policy.action_mean({k: torch.from_numpy(v) for k, v in teacher.normalize(o).items()})
+        o[OBS_HEIGHTMAP] = np.zeros_like(o[OBS_HEIGHTMAP])
+        flat = teacher.policy.action_mean({k: torch.from_numpy(v) for k, v in teacher.normalize(o).items()})
+    np.testing.assert_allclose(mean.numpy(), d.action_mean[rows], atol=1e-5)
+    assert not np.allclose(flat.numpy(), d.action_mean[rows], atol=1e-3)  # the map matters to the teacher
     run = distill(DistillConfig(data=str(data), epochs=1, batch_size=16, student_overrides=dict(TINY_HD)),
                   tmp_path / "s", log=lambda s: None)
     student = load_student(run)

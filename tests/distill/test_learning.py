@@ -1,4 +1,7 @@
-"""Slow: distilling the shipped teacher gives specialists that walk like it (run with -m slow)."""
+"""Slow: distilling the shipped teacher gives specialists that walk like it (run with -m slow).
+
+A robot applying no torque already collects a positive return on flat ground (it slumps forward from
+its spawn pose), so returns are compared by their gain over that zero-action return, measured here."""
 
 from __future__ import annotations
 
@@ -13,7 +16,7 @@ from hyperpolicy.distill.evaluate import evaluate_student, imitation_kl
 from hyperpolicy.distill.students import StudentPolicy
 from hyperpolicy.distill.train import StudentRun, distill, load_student
 from hyperpolicy.morphology.design import generate_robots, write_robot_set
-from hyperpolicy.rl.evaluate import evaluate_policy, load_run
+from hyperpolicy.rl.evaluate import evaluate_policy, load_run, run_episodes
 
 
 @pytest.mark.slow
@@ -28,11 +31,16 @@ def test_specialists_reach_most_of_the_teacher_return(tmp_path):
     trained = load_student(run)
     student = evaluate_student(trained, files)["mean_return"]
     ref = evaluate_policy(teacher, files, episodes=1, deterministic=True)["mean_return"]
+    zero = run_episodes(lambda obs, assign: np.zeros_like(obs["action_mask"], dtype=np.float32), files,
+                        teacher.config.task, teacher.config.task_overrides, 1)["mean_return"]
     # imitation on fresh teacher rollouts, against the same student before training
     torch.manual_seed(0)
     init = StudentPolicy(trained.student.policy_name, trained.student.config, trained.student.log_std)
     baseline = StudentRun(trained.config, init, trained.norm, trained.bounds, trained.path, 0, trained.manifest)
     kl, kl0 = imitation_kl(trained, fresh)["mean_kl"], imitation_kl(baseline, fresh)["mean_kl"]
-    print(f"teacher {ref:.1f}, specialist {student:.1f}; imitation KL {kl:.4f} (untrained student: {kl0:.4f})")
-    assert np.isfinite(student) and student >= 0.7 * ref
+    print(f"teacher {ref:.1f}, specialist {student:.1f}, zero action {zero:.1f}; imitation KL {kl:.4f} "
+          f"(untrained student: {kl0:.4f})")
+    # docs/hyperdistill.md: teacher 15.7, specialists 15.7 +- 1.4, zero action 10.0 on training robots
+    assert ref > zero + 2.0, "the shipped teacher must walk beyond standing still for this test to mean anything"
+    assert student - zero >= 0.5 * (ref - zero), "the specialists keep at least half the teacher's gain"
     assert kl < 0.2 * kl0

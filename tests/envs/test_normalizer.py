@@ -72,5 +72,8 @@ def test_rejects_wrong_shapes_and_nan():
         norm.update(x)
     m = np.ones((1, 2, 3), bool)
     m[0, 0, 0] = False
+    x[0].flat[1:] = np.arange(1.0, 6.0)
     norm.update(x, m)  # NaN in a padded entry is ignored
-    assert np.isfinite(norm.mean).all()
+    assert norm.mean[0, 0] == 0 and norm.count[0, 0] == 0  # the padded entry saw no sample
+    np.testing.assert_array_equal(norm.mean[m[0]], np.arange(1.0, 6.0))
+    np.testing.assert_array_equal(norm.count[m[0]], 1)

@@ -83,6 +83,7 @@ def test_paraphrase_sampling(synthetic_dataset):
 
 
 def test_batches_and_cache_modes(synthetic_dataset):
+    batches = {}
     for cache in ("lazy", "preload", "none"):
         ds = DemoDataset(synthetic_dataset, chunk_size=3, cache=cache)
         batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=6)))
@@ -91,6 +92,21 @@ def test_batches_and_cache_modes(synthetic_dataset):
         assert batch[keys.OBS_STATE].shape == (6, 4)
         assert len(batch[keys.TASK]) == 6 and batch[keys.TASK_INDEX].shape == (6,)
         np.testing.assert_array_equal(batch[keys.FRAME_INDEX].numpy(), [0, 1, 2, 3, 4, 0])
+        batches[cache] = batch
+        again = next(iter(torch.utils.data.DataLoader(ds, batch_size=6)))  # served from the cache when it has one
+        assert torch.equal(again[IMG], batch[IMG]), cache
+    # the cache changes when frames are decoded, never what a batch holds
+    ref = batches["none"]
+    for cache in ("lazy", "preload"):
+        for k, v in ref.items():
+            if isinstance(v, torch.Tensor):
+                assert torch.equal(batches[cache][k], v), (cache, k)
+            else:
+                assert list(batches[cache][k]) == list(v), (cache, k)
+    # and the decoded images are the written frames (episode 0 then the first frame of episode 1)
+    want = np.concatenate([synthetic_frames(5, 0)[IMG], synthetic_frames(3, 1)[IMG][:1]])  # (6, H, W, C) uint8
+    got = ref[IMG].permute(0, 2, 3, 1).numpy()  # (6, H, W, C) in [0, 1]
+    np.testing.assert_allclose(got * 255, want, atol=1e-3)  # PNG is lossless
 
 
 def test_stats_match_numpy(synthetic_dataset):

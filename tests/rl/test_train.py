@@ -6,7 +6,6 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -123,8 +122,13 @@ def test_every_policy_trains_through_the_cli(policy, robots, tmp_path, capsys):
     assert main(["eval", "--run", str(tmp_path / "run"), "--robots", robot_arg, "--episodes", "1",
                  "--deterministic", "--json", str(out_json)]) == 0
     res = json.loads(out_json.read_text())
-    assert np.isfinite(res["mean_return"])
-    assert res["cost"]["step_flops"] > 0 and res["cost"]["actor_params"] > 0
+    # the command reports the run's own evaluation and size, not just some finite numbers
+    run = load_run(tmp_path / "run")
+    ref = evaluate_policy(run, robots[:1] if policy == "mlp" else robots, episodes=1, deterministic=True)
+    assert res["per_robot"].keys() == ref["per_robot"].keys()
+    assert res["mean_return"] == pytest.approx(ref["mean_return"])
+    assert res["cost"]["actor_params"] == sum(p.numel() for p in run.policy.actor.parameters())
+    assert res["cost"]["step_flops"] > 0
     assert (res["cost"]["generation_flops"] > 0) == (policy == "modumorph")
     assert "return" in capsys.readouterr().out
 
