@@ -98,3 +98,29 @@ def test_transformer_flops_match_the_counter():
     mm = build_policy("modumorph", make_policy_config("modumorph", d_model=16, n_layers=2, n_heads=2, d_ff=32))
     mm_cost = policy_cost(mm, obs)
     assert mm_cost["generation_flops"] > 0 and mm_cost["actor_params"] > cost["actor_params"]
+
+
+def test_fixed_attention_flops_match_the_counter():
+    """ModuMorph fixed attention: q/k come from a context embedding of width qk_dim (``transformer_flops``'s
+    qk_dim branch) and are computed once per robot; per step only softmax(QK) @ V of the scores remains."""
+    from hyperpolicy.distill.cost import transformer_analytic_flops
+    from hyperpolicy.nn.flops import transformer_flops
+    from hyperpolicy.policies import build_policy, make_policy_config
+
+    torch.manual_seed(0)
+    cfg = make_policy_config("modumorph", d_model=16, n_layers=2, n_heads=2, d_ff=32, fa=True, hn=False, fa_hidden=8)
+    policy = build_policy("modumorph", cfg)
+    L, d, fa_hidden = cfg.max_limbs, 16, 8
+    obs = {"proprioceptive": torch.randn(1, L, 17), "context": torch.randn(1, L, 35),
+           "limb_mask": torch.ones(1, L, dtype=torch.bool), "action_mask": torch.ones(1, 2 * L, dtype=torch.bool)}
+    fa_context = mlp_flops([35, fa_hidden, fa_hidden, fa_hidden], rows=L)  # the context encoder of the q/k
+    # a whole forward pass regenerates the attention: the qk_dim branch plus the context encoder
+    whole = transformer_flops(L, d, 32, 2, 17 + 35, 2, qk_dim=fa_hidden)
+    assert measured_flops(lambda: policy.action_mean(obs)) == whole + fa_context
+    qk = 2 * (2 * fa_hidden * d * L)  # per layer: q and k projections from the fa_hidden embedding
+    scores = 2 * L * L * d  # per layer: Q K^T (the softmax(.) @ V product stays per step)
+    assert transformer_analytic_flops(cfg, fa=True) == whole - 2 * (qk + scores)
+    pad = ~obs["limb_mask"]
+    generation = measured_flops(lambda: policy.actor.generate(obs, pad))
+    assert generation == fa_context + 2 * (qk + scores)
+    assert measured_flops(lambda: policy.action_mean(obs)) - generation == transformer_analytic_flops(cfg, fa=True)

@@ -70,7 +70,8 @@ def _onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
         sess = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
-        feed = {n: x.numpy() for n, x in zip(names, inputs)}
+        given = {n: x.numpy() for n, x in zip(names, inputs)}
+        feed = {i.name: given[i.name] for i in sess.get_inputs()}  # the exporter drops unused inputs (MLP context)
         return median_us(lambda: sess.run(None, feed)), ""
 
 
