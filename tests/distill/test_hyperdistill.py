@@ -275,18 +275,58 @@ def test_every_student_trains_with_the_same_loop(data_dir, robots, student, tmp_
     assert rows[-1]["eval/heldout_return"] == pytest.approx(evaluate_student(trained, robots[3:4])["mean_return"])
 
 
-def test_ddp_two_processes_keep_parameters_identical(data_dir, tmp_path):
-    out = tmp_path / "ddp"
+def _ddp_and_one_process(data_dir, out):
+    """Two gloo ranks (torchrun, global batch 32 = 2 x 16) and one process (batch 32) distilling the same
+    data with the same seed, context dropout off (its masks are random draws, not part of the maths)."""
+    hd = {**TINY_HD, "context_dropout": 0.0}
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
-           "-m", "hyperpolicy", "distill", "--data", str(data_dir), "--out", str(out), "--epochs", "2",
-           "--batch-size", "32", "--student-config", json.dumps(TINY_HD)]
+           "-m", "hyperpolicy", "distill", "--data", str(data_dir), "--out", str(out / "ddp"), "--epochs", "2",
+           "--batch-size", "32", "--student-config", json.dumps(hd)]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    check = json.loads((out / "ddp_check.json").read_text())
+    one = distill(DistillConfig(data=str(data_dir), epochs=2, batch_size=32, student_overrides=hd, checkpoint_every=1),
+                  out / "one", log=lambda s: None)
+    return out / "ddp", one
+
+
+def _max_diff(a: dict, b: dict) -> float:
+    return max((a[k].float() - b[k].float()).abs().max().item() for k in a)
+
+
+def _ddp_error(ddp, one) -> tuple[float, float]:
+    """(largest weight difference DDP vs one process, largest change of the one-process weights in epoch 2)."""
+    w = load_student(one).student.state_dict()
+    moved = _max_diff(w, load_student(one, checkpoint="epoch_00001").student.state_dict())
+    return _max_diff(load_student(ddp).student.state_dict(), w), moved
+
+
+def test_ddp_two_ranks_equal_one_process_with_the_same_global_batch(teacher, robots, tmp_path):
+    from hyperpolicy.distill.collect import collect
+    from hyperpolicy.morphology.mjcf import from_mjcf
+
+    # two robots with the same number of actuators: every rank's share has as many valid action slots
+    assert from_mjcf(robots[1]).num_actuators == from_mjcf(robots[2]).num_actuators
+    data = collect(teacher, robots[1:3], 48, tmp_path / "d", envs_per_robot=2, robots_per_batch=2, seed=0,
+                   progress=False, log=lambda s: None)
+    ddp, one = _ddp_and_one_process(data, tmp_path)
+    check = json.loads((ddp / "ddp_check.json").read_text())
     assert check["world_size"] == 2
     assert check["checksums"][0] == check["checksums"][1]
-    assert len((out / "metrics.jsonl").read_text().splitlines()) == 2  # rank 0 logs once per epoch
+    assert len((ddp / "metrics.jsonl").read_text().splitlines()) == 2  # rank 0 logs once per epoch
+    diff, moved = _ddp_error(ddp, one)
+    assert diff < 0.01 * moved, f"DDP must train the same weights as one process: {diff:.2e} vs {moved:.2e}"
+
+
+@pytest.mark.xfail(strict=True, reason="distill/train.py: each rank's loss is a mean over its own valid action slots, "
+                   "so with robots of different actuator counts DDP weights samples differently from one process")
+def test_ddp_equals_one_process_when_ranks_hold_different_actuator_counts(data_dir, robots, tmp_path):
+    from hyperpolicy.morphology.mjcf import from_mjcf
+
+    assert len({from_mjcf(r).num_actuators for r in robots[:3]}) > 1  # 9, 8, 8 actuators
+    ddp, one = _ddp_and_one_process(data_dir, tmp_path)
+    diff, moved = _ddp_error(ddp, one)
+    assert diff < 0.01 * moved  # measured: 1.9e-4 vs 1.2e-3 (with equal actuator counts: 1.5e-6 vs 9e-4)
 
 
 # ---- export and runtime -------------------------------------------------------------------------
