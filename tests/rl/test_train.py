@@ -153,9 +153,9 @@ def test_thesis_ppo_preset_matches_the_reference():
 
 
 @pytest.mark.slow
-def test_learning_a_small_robot_on_flat_improves_its_return(unimal_files, tmp_path):
+def test_learning_a_small_robot_on_flat_improves_its_return(robot_files, tmp_path):
     """PPO must clearly beat the untrained policy: threshold stated below, budget ~3 min on 2 cores."""
-    robot = [str(unimal_files[0])]
+    robot = robot_files[:1]
     cfg = TrainConfig(policy="mlp", task="flat", robots=tuple(robot), seed=0, policy_overrides={"hidden": (64, 64)},
                       task_overrides={"episode_length": 200},
                       ppo=PPOConfig(total_steps=60 * 8 * 128, num_envs=8, rollout_steps=128, epochs=4,

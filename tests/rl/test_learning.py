@@ -1,0 +1,48 @@
+"""Fast-tier learning test: our PPO teaches a single-robot MLP to move a generated robot forward.
+
+A robot applying no torque already collects a positive return on flat ground (it slumps forward from its
+spawn pose: 17.1 over 100 steps here), so the bar is the zero-action return of the same robot, env and
+seeds plus a margin. Budget: 30k env steps, about 30 s on one core.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from hyperpolicy.rl.config import PPOConfig, TrainConfig
+from hyperpolicy.rl.evaluate import evaluate_policy, load_run, run_episodes
+from hyperpolicy.rl.ppo import train
+from hyperpolicy.utils.io import torch_threads
+
+TASK = {"episode_length": 100}
+EPISODES = 4
+# Forward reward = x velocity per control step (dt 0.02 s): +25 return is 0.5 m further in 2 s. Measured with
+# this config, seeds 0-4: trained 96.5, 64.7, 71.3, 71.9, 61.7 against 17.1 with zero action.
+MARGIN = 25.0
+
+
+def zero_action(obs, assign):
+    return np.zeros_like(obs["action_mask"], dtype=np.float32)
+
+
+def test_ppo_mlp_beats_the_zero_action_return_on_a_generated_robot(robot_files, tmp_path):
+    robot = robot_files[0]
+    cfg = TrainConfig(policy="mlp", task="flat", robots=(robot,), seed=0, policy_overrides={"hidden": (64, 64)},
+                      task_overrides=TASK,
+                      ppo=PPOConfig(total_steps=60 * 8 * 64, num_envs=8, rollout_steps=64, epochs=4,
+                                    minibatch_size=128, lr=1e-3, warmup_iters=1, checkpoint_every=1000,
+                                    num_workers=0))
+    with torch_threads(1):
+        run = load_run(train(cfg, tmp_path / "run", log=lambda s: None))
+    zero = run_episodes(zero_action, [robot], "flat", TASK, EPISODES, num_workers=0)["mean_return"]
+    trained = evaluate_policy(run, [robot], episodes=EPISODES, deterministic=True)["mean_return"]
+    assert trained > zero + MARGIN, (trained, zero)
+    # the bar is out of reach without torque: the same run with its actor silenced (action mean 0),
+    # evaluated the same way, gets exactly the zero-action return
+    with torch.no_grad():
+        for p in run.policy.actor.parameters():
+            p.zero_()
+    silenced = evaluate_policy(run, [robot], episodes=EPISODES, deterministic=True)["mean_return"]
+    assert silenced == zero
+    assert not silenced > zero + MARGIN
