@@ -66,6 +66,9 @@ def test_collect_two_episodes_gives_valid_dataset(reach2):
     item = ds[0]
     assert item[CAM].shape == (3, 32, 32) and item[keys.OBS_STATE].shape == (4,)
     assert item[keys.ACTION].shape == (4, 4) and float(item[CAM].std()) > 0.01
+    # the loader serves the recorded values: frame 0's state and the next 4 actions of episode 0
+    np.testing.assert_allclose(item[keys.OBS_STATE].numpy(), np.array(frames[keys.OBS_STATE][0]), rtol=1e-6)
+    np.testing.assert_allclose(item[keys.ACTION].numpy(), np.array(frames[keys.ACTION][:4]), rtol=1e-6)
 
 
 def test_collect_is_deterministic(reach2, tmp_path):
