@@ -6,7 +6,6 @@ import json
 import math
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -32,8 +31,8 @@ def tiny_config(robots, policy="modumorph", **ppo):
 
 
 @pytest.fixture(scope="module")
-def robots(unimal_files):
-    return [str(f) for f in unimal_files[:2]]
+def robots(robot_files):
+    return robot_files[:2]
 
 
 def _weights(run):
@@ -124,8 +123,13 @@ def test_every_policy_trains_through_the_cli(policy, robots, tmp_path, capsys):
     assert main(["eval", "--run", str(tmp_path / "run"), "--robots", robot_arg, "--episodes", "1",
                  "--deterministic", "--json", str(out_json)]) == 0
     res = json.loads(out_json.read_text())
-    assert np.isfinite(res["mean_return"])
-    assert res["cost"]["step_flops"] > 0 and res["cost"]["actor_params"] > 0
+    # the command reports the run's own evaluation and size, not just some finite numbers
+    run = load_run(tmp_path / "run")
+    ref = evaluate_policy(run, robots[:1] if policy == "mlp" else robots, episodes=1, deterministic=True)
+    assert res["per_robot"].keys() == ref["per_robot"].keys()
+    assert res["mean_return"] == pytest.approx(ref["mean_return"])
+    assert res["cost"]["actor_params"] == sum(p.numel() for p in run.policy.actor.parameters())
+    assert res["cost"]["step_flops"] > 0
     assert (res["cost"]["generation_flops"] > 0) == (policy == "modumorph")
     assert "return" in capsys.readouterr().out
 
@@ -150,9 +154,9 @@ def test_thesis_ppo_preset_matches_the_reference():
 
 
 @pytest.mark.slow
-def test_learning_a_small_robot_on_flat_improves_its_return(unimal_files, tmp_path):
+def test_learning_a_small_robot_on_flat_improves_its_return(robot_files, tmp_path):
     """PPO must clearly beat the untrained policy: threshold stated below, budget ~3 min on 2 cores."""
-    robot = [str(unimal_files[0])]
+    robot = robot_files[:1]
     cfg = TrainConfig(policy="mlp", task="flat", robots=tuple(robot), seed=0, policy_overrides={"hidden": (64, 64)},
                       task_overrides={"episode_length": 200},
                       ppo=PPOConfig(total_steps=60 * 8 * 128, num_envs=8, rollout_steps=128, epochs=4,
