@@ -74,6 +74,11 @@ def test_transformer_rows_match_the_counter_with_and_without_fixed_attention(obs
     # generation call per robot; per step softmax(QK) @ V stays (half of `scores`)
     row, policy = row_for("modumorph", obs, **TINY_TF, fa=True, hn=False, fa_hidden=8)
     assert row["flops_analytic"] == row["flops_counter"] == embed + vo + scores // 2 + ffn + decode == 62208
+    # per step the fixed-attention encoder (context MLP) and the q/k projections with their LayerNorm do not run
+    fa_once = ("fa_context", "encoder.layers.0.attn.q.", "encoder.layers.0.attn.k.", "encoder.layers.0.ln_qk")
+    qk_dim = 8  # fa_hidden
+    assert row["params_per_step"] == numel(policy.actor, skip=fa_once) == numel(policy.actor) - (
+        numel(policy.actor.fa_context) + 2 * (qk_dim * d + d) + 2 * qk_dim)
     assert row["generation_flops"] > 0
     full = measured_flops(lambda: policy.action_mean(obs))  # generates again inside every call
     assert row["flops_counter"] + row["generation_flops"] == full

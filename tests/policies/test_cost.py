@@ -46,8 +46,9 @@ def test_cost_is_stated_by_the_policy(name):
     elif name == "modumorph":  # per step the generated embedding/decoder run instead of the HN and FA encoders
         a = policy.actor
         generated = cfg.max_limbs * sum(s.numel for s in a.hn_head.specs.values())
+        once = sum(count_params(m) for layer in a.encoder.layers for m in (layer.attn.q, layer.attn.k, layer.ln_qk))
         assert cost["step_params"] == (cost["actor_params"] - count_params(a.hn_context) - count_params(a.hn_head)
-                                       - count_params(a.fa_context) + generated)
+                                       - count_params(a.fa_context) - once + generated)
 
 
 def test_hn_rl_generation_is_counted():

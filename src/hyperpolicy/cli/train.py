@@ -138,6 +138,7 @@ def eval_cmd(args) -> int:
           f"control step, {cost['generation_flops']:,} FLOPs per generation call (once per robot)")
     if args.json:
         atomic_write_json(args.json, {"run": str(args.run), "robots": str(args.robots), **res, "cost": cost})
+    return 0
 
 
 def pack_cmd(args) -> int:
@@ -153,16 +154,12 @@ def pack_cmd(args) -> int:
 
 def inference_cost(run, robot: str, task: str | None = None) -> dict[str, int]:
     """Actor parameters and FLOPs (per control step, per generation call) on one robot, batch 1."""
-    import torch
-
     from hyperpolicy.envs.locomotion import LocomotionEnv
     from hyperpolicy.policies import policy_cost
 
-    env = LocomotionEnv(robot, task or run.config.task, run.config.task_overrides, context_bounds=run.bounds)
+    env = LocomotionEnv(robot, task or run.task, run.task_overrides, context_bounds=run.bounds)
     try:
         obs, _ = env.reset(seed=0)
     finally:
         env.close()
-    batch = {k: torch.from_numpy(v)[None] for k, v in run.normalize(obs).items()}
-    return policy_cost(run.policy, batch)
-    return 0
+    return policy_cost(run.policy, run.batch({k: v[None] for k, v in obs.items()}))

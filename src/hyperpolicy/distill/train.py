@@ -159,6 +159,9 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
             # ---------------------------------------------------------------------------- EPOCH
             t0 = time.perf_counter()
             perm = np.random.default_rng([cfg.seed, epoch]).permutation(len(data))
+            # the training-time randomness (context dropout) of this epoch and rank: ranks draw different masks for
+            # their different samples, and a resumed run draws what the uninterrupted one did
+            torch.manual_seed(int(np.random.default_rng([cfg.seed, epoch, rank]).integers(2**62)))
             losses = []
             student.train()
             n_samples = last_samples if epoch + 1 == epochs else per_epoch

@@ -129,12 +129,18 @@ class TransformerLimbNet(LimbNetwork):
         return self.generate(obs, ~obs[OBS_LIMB_MASK].bool()) if (self.hn or self.fa) else None
 
     def step_params(self) -> int:
-        """With HN, per step only the generated embedding/decoder of this robot run, not the HN itself."""
-        if not self.hn:
-            return count_params(self)
-        generated = self.hn_head.num_generated * self.cfg.max_limbs
-        return (count_params(self) - count_params(self.hn_context) - count_params(self.hn_head)
-                - (count_params(self.fa_context) if self.fa else 0) + generated)
+        """Parameters used every control step. With HN, the generated embedding/decoder of this robot run, not
+        the HN itself; with fixed attention, the attention is computed once per robot, so its context MLP and
+        every layer's q/k projections (and their LayerNorm) do not run per step."""
+        n = count_params(self)
+        if self.hn:
+            n += self.hn_head.num_generated * self.cfg.max_limbs - count_params(self.hn_context) \
+                - count_params(self.hn_head)
+        if self.fa:
+            n -= count_params(self.fa_context)
+            n -= sum(count_params(m) for layer in self.encoder.layers for m in (layer.attn.q, layer.attn.k,
+                                                                                  layer.ln_qk))
+        return n
 
     def analytic_flops(self) -> int:
         return transformer_analytic_flops(self.cfg, self.fa, self.out_dim)
