@@ -26,9 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hyperpolicy.runs.layout import METRICS, RunDir
 from hyperpolicy.utils.io import atomic_path
 
-METRICS_FILE = "metrics.jsonl"
+METRICS_FILE = METRICS
 
 
 class MetricsError(ValueError):
@@ -82,7 +83,7 @@ def read_metrics(run: str | Path) -> dict[str, np.ndarray]:
 def run_label(run: str | Path) -> str:
     """Default legend label from ``RUN/config.json``: the policy name, plus ``fa=on|off hn=on|off``
     for ModuMorph (read from the resolved ``policy_config``, else the overrides; defaults on)."""
-    path = Path(run) / "config.json"
+    path = RunDir(run).config_path
     try:
         raw = json.loads(path.read_text())
         policy = raw["policy"]

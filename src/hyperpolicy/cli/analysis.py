@@ -60,8 +60,11 @@ def _rollout_args(p: argparse.ArgumentParser, steps: int) -> None:
 
 
 def _check_run(run: Path) -> None:
-    if not (run / "config.json").is_file():
-        raise CLIError(f"{run}: not a training run (no {run / 'config.json'})")
+    from hyperpolicy.runs.layout import RunDir
+
+    rd = RunDir(run)
+    if not rd.exists():
+        raise CLIError(f"{run}: not a training run (no {rd.config_path})")
 
 
 def plot_cmd(args) -> int:

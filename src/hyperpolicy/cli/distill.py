@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 from hyperpolicy.cli import CLIError
 from hyperpolicy.cli.train import json_arg
 from hyperpolicy.morphology.design.robotset import robot_files
+from hyperpolicy.runs.layout import RunDir
 
 if TYPE_CHECKING:  # pragma: no cover
     from hyperpolicy.distill.config import DistillConfig
@@ -130,9 +131,10 @@ def distill_cmd(args) -> int:
 
     out = Path(args.out)
     if args.resume:
-        if not (out / "config.json").exists():
-            raise CLIError(f"--resume: {out} holds no run (no config.json)")
-        cfg = DistillConfig.load(out / "config.json")
+        rd = RunDir(out)
+        if not rd.exists():
+            raise CLIError(f"--resume: {out} holds no run (no {rd.config_path.name})")
+        cfg = DistillConfig.load(rd.config_path)
     else:
         cfg = distill_config(args)
     distill(cfg, out, resume=args.resume)

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 from hyperpolicy.cli import CLIError
 from hyperpolicy.cli.options import positive_int
 from hyperpolicy.morphology.design.robotset import robot_files
+from hyperpolicy.runs.layout import RunDir
 
 if TYPE_CHECKING:  # pragma: no cover
     from hyperpolicy.rl.config import TrainConfig
@@ -110,9 +111,10 @@ def train_cmd(args) -> int:
 
     out = Path(args.out)
     if args.resume:
-        cfg = TrainConfig.load(out / "config.json") if (out / "config.json").exists() else None
-        if cfg is None:
-            raise CLIError(f"--resume: {out} holds no run (no config.json)")
+        rd = RunDir(out)
+        if not rd.exists():
+            raise CLIError(f"--resume: {out} holds no run (no {rd.config_path.name})")
+        cfg = TrainConfig.load(rd.config_path)
     else:
         cfg = train_config(args)
     train(cfg, out, resume=args.resume)
