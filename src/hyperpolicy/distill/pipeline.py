@@ -224,9 +224,11 @@ class PipelineResult:
     """Wall time per step."""
 
 
-def run_pipeline(cfg: PipelineConfig, log: Log = print, stage: Callable[[str], None] | None = None) -> PipelineResult:
+def run_pipeline(cfg: PipelineConfig, log: Log = print, stage: Callable[[str], None] | None = None,
+                 progress: bool = True) -> PipelineResult:
     """training robots -> PD robots -> teacher data -> distillation -> export -> evaluation, each step reusing or
-    resuming what ``cfg.work`` already holds. ``stage(text)`` is called as each step starts (for reports)."""
+    resuming what ``cfg.work`` already holds. ``stage(text)`` is called as each step starts (for reports);
+    ``progress`` shows a progress bar while the teacher data are collected."""
     import time
 
     work = Path(cfg.work)
@@ -255,7 +257,8 @@ def run_pipeline(cfg: PipelineConfig, log: Log = print, stage: Callable[[str], N
 
     step("collect", f"PD robots ({cfg.variants_per_robot} mutants per training robot) and teacher data")
     sets["pd"] = pd_set(work / "robots" / "pd", work / "robots" / "train", cfg.variants_per_robot, cfg.seed)
-    data = teacher_data(teacher, sets["pd"], cfg.transitions_per_robot, work / "data", seed=cfg.seed, log=log)
+    data = teacher_data(teacher, sets["pd"], cfg.transitions_per_robot, work / "data", seed=cfg.seed,
+                        progress=progress, log=log)
     done("collect")
 
     step("distill", f"distil a {cfg.student} student (KL to the teacher)")

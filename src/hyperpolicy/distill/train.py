@@ -55,6 +55,7 @@ from hyperpolicy.utils.config import config_from_dict
 from hyperpolicy.utils.io import atomic_write_json
 
 KIND = "distill"
+REPORT_EVERY_S = 15.0
 DATA_MANIFEST = "data_manifest.json"
 
 
@@ -166,7 +167,7 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
             student.train()
             n_samples = last_samples if epoch + 1 == epochs else per_epoch
             n_batches = -(-n_samples // cfg.batch_size)
-            report_every = max(1, n_batches // 10) if n_batches >= 20 else 0  # progress inside long epochs
+            last_report = t0  # a progress line inside an epoch at most every REPORT_EVERY_S seconds
             for b in range(n_batches):
                 full = perm[b * cfg.batch_size: min((b + 1) * cfg.batch_size, n_samples)]  # the global batch
                 idx = full[rank::world]  # this rank's share
@@ -193,8 +194,9 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
                     torch.distributed.all_reduce(logged)
                     logged /= world
                 losses.append(logged.item())
-                if rank == 0 and report_every and (b + 1) % report_every == 0 and b + 1 < n_batches:
-                    el = time.perf_counter() - t0
+                if rank == 0 and b + 1 < n_batches and time.perf_counter() - last_report >= REPORT_EVERY_S:
+                    last_report = time.perf_counter()
+                    el = last_report - t0
                     eta = el / (b + 1) * (n_batches - b - 1)
                     log(f"[distill] epoch {epoch + 1}/{epochs}: batch {b + 1}/{n_batches}, loss {np.mean(losses):.5f}, "
                         f"{(b + 1) * cfg.batch_size / el:.0f} samples/s, epoch ETA {eta:.0f} s")
