@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from hyperpolicy.rl.losses import approx_kl, compute_gae, policy_loss, value_loss
+from hyperpolicy.rl.losses import approx_kl, compute_gae, next_state_values, policy_loss, value_loss
 
 
 def test_gae_hand_computed_with_truncation_and_termination():
@@ -63,3 +63,12 @@ def test_clipped_value_loss():
 
 def test_approx_kl_sign():
     assert math.isclose(approx_kl(torch.tensor([0.0, 0.0]), torch.tensor([-0.1, -0.3])).item(), 0.2, rel_tol=1e-6)
+
+
+def test_next_state_values_reuse_the_next_steps_value_except_where_the_episode_ended():
+    values = torch.tensor([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]])  # (T=3, N=2): V(s_t) from act
+    final = torch.tensor([[0.0, 0.0], [30.0, 0.0], [0.0, 60.0]])  # V(final obs), only where an episode ended
+    dones = torch.tensor([[False, False], [True, False], [False, True]])
+    last = torch.tensor([7.0, 8.0])  # V(s_T)
+    expected = torch.tensor([[3.0, 4.0], [30.0, 6.0], [7.0, 60.0]])
+    assert torch.equal(next_state_values(values, final, dones, last), expected)

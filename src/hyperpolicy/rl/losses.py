@@ -33,6 +33,15 @@ def compute_gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.
     return adv, adv + values
 
 
+def next_state_values(values: torch.Tensor, final_values: torch.Tensor, dones: torch.Tensor,
+                      last_value: torch.Tensor) -> torch.Tensor:
+    """V(s_{t+1}) for every step of a rollout, (T, N): the value ``act`` computed at step t+1 (``values[t + 1]``,
+    ``last_value`` after the last step) where the episode went on, and ``final_values[t]`` (V of the true final
+    observation) where it ended at step t."""
+    following = torch.cat([values[1:], last_value[None]])  # (T, N)
+    return torch.where(dones, final_values, following)
+
+
 def policy_loss(logp: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor, clip: float):
     """Clipped surrogate. Returns (loss, clip fraction)."""
     ratio = torch.exp(logp - logp_old)

@@ -32,7 +32,14 @@ from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.policies.base import ActorCritic
 from hyperpolicy.rl.config import TrainConfig
 from hyperpolicy.rl.evaluate import KIND, evaluate_policy, ppo_run
-from hyperpolicy.rl.losses import approx_kl, compute_gae, normalize_advantages, policy_loss, value_loss
+from hyperpolicy.rl.losses import (
+    approx_kl,
+    compute_gae,
+    next_state_values,
+    normalize_advantages,
+    policy_loss,
+    value_loss,
+)
 from hyperpolicy.runs import RunDir, TrainingDivergedError, load_checkpoint, load_model_weights, save_checkpoint
 from hyperpolicy.runs.checkpoint import optimizer_from_tensors
 from hyperpolicy.utils.tensors import to_torch
@@ -157,25 +164,30 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             resample = bool(getattr(policy.config, "resample_dropout", False))
             policy.train(resample)  # reference behaviour: dropout on while acting (thesis A.3)
             buf: dict[str, list] = {"obs": [], "actions": [], "logp": [], "values": [], "rewards": [],
-                                    "next_values": [], "terminated": [], "dones": []}
+                                    "final_values": [], "terminated": [], "dones": []}
             episodes = []
+            norm = obs_norm if p.normalize_obs else None
             for _ in range(T):
                 if p.normalize_obs:
                     obs_norm.update(obs[OBS_PROPRIO], obs[OBS_STATE_MASK])
-                o = to_torch(normalize_obs(obs, obs_norm if p.normalize_obs else None))
+                o = to_torch(normalize_obs(obs, norm))
                 actions, logp, value = policy.act(o, generator=torch_gen)
                 obs, reward, terminated, truncated, info = env.step(actions.numpy())
                 done = info["done"]
-                # V(s_{t+1}): the next state, or the true final observation when the episode ended
-                final = to_torch(normalize_obs(info["final_obs"], obs_norm if p.normalize_obs else None))
-                with torch.no_grad():
-                    next_value = policy.value(final)
+                # V(s_{t+1}) where the episode ended: from its true final observation (bootstraps time-limit
+                # truncations). Elsewhere s_{t+1} is the next step's state, whose value act() computes there.
+                final_value = torch.zeros(N)
+                if done.any():
+                    ended = np.flatnonzero(done)
+                    final = to_torch(normalize_obs({k: v[ended] for k, v in info["final_obs"].items()}, norm))
+                    with torch.no_grad():
+                        final_value[ended] = policy.value(final)
                 scaled = ret_norm(reward, done) if p.normalize_reward else reward
                 buf["obs"].append(o)
                 buf["actions"].append(actions)
                 buf["logp"].append(logp)
                 buf["values"].append(value)
-                buf["next_values"].append(next_value)
+                buf["final_values"].append(final_value)
                 buf["rewards"].append(torch.as_tensor(scaled, dtype=torch.float32))
                 buf["terminated"].append(torch.as_tensor(terminated))
                 buf["dones"].append(torch.as_tensor(done))
@@ -184,9 +196,12 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
                                      int(info["episode_length"][i])))
             global_step += T * N
             rollout_time = time.perf_counter() - t0
+            with torch.no_grad():  # V(s_T) of the envs still running: the bootstrap of the last step
+                last_value = policy.value(to_torch(normalize_obs(obs, norm)))
             # --------------------------------------------------------------------------- UPDATE
             stack = {k: torch.stack(v) for k, v in buf.items() if k != "obs"}  # (T, N, ...)
-            adv, returns = compute_gae(stack["rewards"], stack["values"], stack["next_values"],
+            next_values = next_state_values(stack["values"], stack["final_values"], stack["dones"], last_value)
+            adv, returns = compute_gae(stack["rewards"], stack["values"], next_values,
                                        stack["terminated"], stack["dones"], p.gamma, p.lam)
             flat_obs = {k: torch.stack([o[k] for o in buf["obs"]]).flatten(0, 1) for k in buf["obs"][0]}  # (T*N, ...)
             flat = {"actions": stack["actions"].flatten(0, 1), "logp": stack["logp"].flatten(0, 1),
