@@ -38,6 +38,7 @@ from hyperpolicy.morphology.design import (
     morphology_hash,
     write_robot_set,
 )
+from hyperpolicy.morphology.design.robotset import robot_files
 from hyperpolicy.rl.evaluate import evaluate_policy, load_run
 from hyperpolicy.runs import CheckpointError, Run, RunDir, run_episodes, zero_action
 
@@ -49,11 +50,6 @@ class PipelineError(ValueError):
 
 
 # ---------------------------------------------------------------------------------------- ROBOTS
-def robot_files(robot_set: str | Path) -> list[str]:
-    """The XML files of a robot set, sorted."""
-    return sorted(str(f) for f in (Path(robot_set) / "xml").glob("*.xml"))
-
-
 def generated_set(out: str | Path, n: int, seed: int, prefix: str) -> list[str]:
     """``n`` generated robots (seed, prefix) in robot set ``out``: written once, then read back and checked."""
     out = Path(out)
@@ -66,7 +62,7 @@ def generated_set(out: str | Path, n: int, seed: int, prefix: str) -> list[str]:
         if have != want:
             raise PipelineError(f"{out}: holds other robots than {n} generated robots of seed {seed} (prefix "
                                 f"'{prefix}'); remove it or choose another work folder")
-    return robot_files(out)
+    return robot_files(out, option="")
 
 
 def train_test_sets(root: str | Path, n_train: int, n_test: int) -> dict[str, list[str]]:
@@ -107,7 +103,7 @@ def pd_set(out: str | Path, train_set: str | Path, variants_per_robot: int, seed
         robots, log = make_pd_robots(load_robot_set(train_set), cfg)
         write_robot_set(out, robots, seed=seed, provenance={"source": str(train_set), "config": asdict(cfg),
                                                             "mutants": log})
-    return robot_files(out)
+    return robot_files(out, option="")
 
 
 # ------------------------------------------------------------------------------------------ DATA
