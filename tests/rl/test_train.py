@@ -76,7 +76,7 @@ def test_corrupt_checkpoint_gives_clear_error_and_keeps_the_good_one(robots, tmp
     model = ckpt / "model.safetensors"
     model.write_bytes(model.read_bytes()[:100])  # truncate
     with pytest.raises(CheckpointError, match="model.safetensors"):
-        load_checkpoint(run)
+        load_checkpoint(ckpt)  # that checkpoint itself; the run falls back (tests/rl/test_resume_defects.py)
     older = run / "checkpoints" / "iter_000001"
     assert load_checkpoint(older)["state"]["iteration"] == 1
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -10,6 +11,9 @@ from hyperpolicy.cli import CLIError
 from hyperpolicy.cli.options import positive_int
 from hyperpolicy.morphology.design.robotset import robot_files
 from hyperpolicy.runs.layout import RunDir
+
+DEFAULTS = {"task": "flat", "preset": "cpu", "seed": 0}
+"""Values of the run-defining options when a new run does not give them (with --resume: the run's)."""
 
 if TYPE_CHECKING:  # pragma: no cover
     from hyperpolicy.rl.config import TrainConfig
@@ -41,19 +45,24 @@ def register(sub) -> None:
     add_config_flags(p, TrainConfig, extra={
         "policy": {"choices": sorted(POLICIES), "required": False, "default": None,
                    "help": "Registered policy to train (required unless --resume)."},
-        "task": {"choices": list_tasks(), "required": False, "default": "flat", "help": "Registered locomotion task "
-                 "(default %(default)s)."},
+        "task": {"choices": list_tasks(), "required": False, "default": None,
+                 "help": f"Registered locomotion task (default {DEFAULTS['task']})."},
         "robots": {"nargs": None, "type": str, "metavar": "PATH", "required": False, "default": None,
                    "help": "Robot set dir (xml/ + metadata/), folder of XMLs or a file: the training pool "
                            "(required unless --resume)."},
-        "preset": {"choices": PRESETS, "help": "Model size preset (default %(default)s).", "default": "cpu"},
-        "seed": {"default": 0, "help": "Seed of the run (default %(default)s)."},
+        "preset": {"choices": PRESETS, "help": f"Model size preset (default {DEFAULTS['preset']}).", "default": None},
+        "seed": {"default": None, "help": f"Seed of the run (default {DEFAULTS['seed']})."},
     })
     p.add_argument("--ppo-preset", choices=sorted(PPO_PRESETS), default=None,
                    help="PPO schedule: 'thesis' = the reference run for the task (32 x 2560 steps per iteration, "
                         "100M/200M steps; for GPU machines), 'cpu' = sized for 2 cores (default: --preset)")
     p.add_argument("--out", required=True, help="run directory")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its last intact checkpoint; its config comes from the run "
+                        "(a flag that differs from it is refused, except --total-steps, which extends the run)")
+    p.add_argument("--checkpoint", default=None, metavar="NAME",
+                   help="with --resume: continue from RUN/checkpoints/NAME instead of the last one (newer "
+                        "checkpoints are set aside)")
     p.add_argument("--policy-config", default=None, help="JSON object of policy config fields")
     p.add_argument("--task-config", default=None, help="JSON object of task config fields")
     p.add_argument("--ppo-config", default=None, help="JSON object of PPO config fields")
@@ -74,6 +83,8 @@ def register(sub) -> None:
     e.add_argument("--deterministic", action="store_true", help="use the action mean")
     e.add_argument("--task", default=None, help="evaluate on another task than the run's")
     e.add_argument("--json", default=None, help="write the results here")
+    e.add_argument("--checkpoint", default=None, metavar="NAME",
+                   help="evaluate RUN/checkpoints/NAME (default: the newest intact checkpoint)")
     e.set_defaults(func=eval_cmd)
 
     k = sub.add_parser("pack-run", help="weights-only copy of a trained run to ship (no optimizer state)")
@@ -93,6 +104,9 @@ def train_config(args) -> TrainConfig:
     if missing:
         raise CLIError(f"{' and '.join(missing)} {'is' if len(missing) == 1 else 'are'} required (unless --resume)")
     flags = args.config_flags
+    for name, value in DEFAULTS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
     try:
         policy = {**json_arg(args.policy_config, "--policy-config"), **flags["policy"].values(args, args.policy)}
         task = {**json_arg(args.task_config, "--task-config"), **flags["task"].values(args, args.task)}
@@ -106,7 +120,7 @@ def train_config(args) -> TrainConfig:
 
 
 def train_cmd(args) -> int:
-    from hyperpolicy.rl.config import TrainConfig
+    from hyperpolicy.rl.evaluate import load_train_config
     from hyperpolicy.rl.ppo import train
 
     out = Path(args.out)
@@ -114,12 +128,97 @@ def train_cmd(args) -> int:
         rd = RunDir(out)
         if not rd.exists():
             raise CLIError(f"--resume: {out} holds no run (no {rd.config_path.name})")
-        cfg = TrainConfig.load(rd.config_path)
+        cfg, _ = load_train_config(rd)
+        total_steps = check_resume_flags(args, cfg, rd)
+        if total_steps is not None and total_steps != cfg.ppo.total_steps:
+            extend_budget(rd, cfg, total_steps)
     else:
+        if args.checkpoint is not None:
+            raise CLIError("--checkpoint picks the checkpoint to continue from: it needs --resume")
         cfg = train_config(args)
-    train(cfg, out, resume=args.resume)
+    train(cfg, out, resume=args.resume, checkpoint=args.checkpoint)
     print(f"run written to {out}")
     return 0
+
+
+def check_resume_flags(args, cfg: TrainConfig, rd: RunDir) -> int | None:
+    """Refuse every run-defining option given with ``--resume`` whose value differs from the run's config
+    (the run's architecture and schedule come from ``RUN/config.json``, never from flags); an equal value
+    is fine. ``--total-steps`` is the one budget field that may change: its value is returned (None: not
+    given)."""
+    from hyperpolicy.envs.locomotion.tasks import make_config
+    from hyperpolicy.utils.config import ConfigFlagError
+
+    if args.ppo_preset is not None:
+        raise CLIError(f"--ppo-preset cannot be combined with --resume: the PPO config of {rd.path} is saved in "
+                       f"{rd.config_path}")
+    flags = args.config_flags
+    saved_policy = rd.read_config().get("policy_config", {})
+    task_cfg = make_config(cfg.task, cfg.task_overrides)
+    sources = (  # (JSON option, flags, the run's values)
+        ("--ppo-config", flags["ppo"], lambda: flags["ppo"].values(args), dataclasses.asdict(cfg.ppo)),
+        ("--policy-config", flags["policy"], lambda: flags["policy"].values(args, cfg.policy), saved_policy),
+        ("--task-config", flags["task"], lambda: flags["task"].values(args, cfg.task), dataclasses.asdict(task_cfg)),
+    )
+    given = [(f"--{k}", k, getattr(args, k), getattr(cfg, k)) for k in ("policy", "task", "seed", "preset")
+             if getattr(args, k) is not None]  # (option, field, given value, the run's value)
+    try:
+        for json_option, fl, flag_values, saved in sources:
+            given += [(json_option, k, v, saved.get(k, _MISSING))
+                      for k, v in json_arg(getattr(args, json_option[2:].replace("-", "_")), json_option).items()]
+            given += [(fl.fields[k], k, v, saved.get(k, _MISSING)) for k, v in flag_values().items()]
+    except ConfigFlagError as e:
+        raise CLIError(str(e)) from e
+    total_steps = None
+    for option, name, value, saved in given:
+        if option in ("--total-steps", "--ppo-config") and name == "total_steps":
+            total_steps = int(value)
+            continue
+        if saved is _MISSING:
+            raise CLIError(f"{option}: '{name}' is not a field of the run's config ({rd.config_path})")
+        if _plain(value) != _plain(saved):
+            raise CLIError(f"{option} {_show(value)} conflicts with the run's config ({name} = {_show(saved)} in "
+                           f"{rd.config_path}); with --resume the run's config is used (only --total-steps may "
+                           f"change, to extend the run)")
+    if args.robots is not None:
+        given_robots = robot_files(args.robots, "--robots")
+        if sorted(Path(f).read_bytes() for f in given_robots) != sorted(Path(f).read_bytes() for f in cfg.robots):
+            raise CLIError(f"--robots {args.robots} conflicts with the run's training robots ({len(cfg.robots)} "
+                           f"in {rd.config_path}); with --resume the run's robots are used")
+    return total_steps
+
+
+_MISSING = object()
+
+
+def _plain(value):
+    """JSON-comparable form of a config value (tuples and lists alike)."""
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def _show(value) -> str:
+    return json.dumps(_plain(value))
+
+
+def extend_budget(rd: RunDir, cfg: TrainConfig, total_steps: int) -> None:
+    """Give the run a new ``total_steps`` (its only budget field) in ``RUN/config.json``; a budget below
+    what the run has already trained is refused."""
+    state = rd.last_state() or {}
+    done_steps = int(state.get("global_step", 0))
+    new_iters = max(1, total_steps // cfg.ppo.batch_size)
+    if new_iters < int(state.get("iteration", 0)):
+        raise CLIError(f"--total-steps {total_steps}: the run has already trained {done_steps} steps "
+                       f"({state['iteration']} iterations of {cfg.ppo.batch_size}); give at least that many")
+    raw = rd.read_config()
+    kind = raw.pop("kind", "ppo")
+    raw["ppo"] = {**raw["ppo"], "total_steps": total_steps}
+    rd.write_config(kind, raw)
+    print(f"--total-steps: the run's budget is now {total_steps} steps ({new_iters} iterations; it was "
+          f"{cfg.ppo.total_steps})")
 
 
 def eval_cmd(args) -> int:
@@ -128,7 +227,7 @@ def eval_cmd(args) -> int:
     from hyperpolicy.utils.io import atomic_write_json
 
     check_output_file(args.json, "--json")  # before the evaluation, not after it
-    run = load_run(args.run)
+    run = load_run(args.run, args.checkpoint)
     robots = robot_files(args.robots)
     res = evaluate_policy(run, robots, episodes=args.episodes, deterministic=args.deterministic, task=args.task)
     width = max(len(n) for n in res["per_robot"])

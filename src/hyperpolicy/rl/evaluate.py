@@ -8,7 +8,9 @@ and mean return and episode length.
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -36,20 +38,32 @@ def ppo_run(cfg: TrainConfig, policy, obs_norm: RunningNormalizer | None, bounds
                "iteration")
 
 
-def load_run(run: str | Path, checkpoint: str | None = None) -> Run:
-    """The PPO run's policy from its last checkpoint, or from ``RUN/checkpoints/<checkpoint>``."""
-    rd = RunDir(run)
+def load_train_config(run: str | Path | RunDir) -> tuple[TrainConfig, dict | None]:
+    """The run's :class:`TrainConfig` (robot paths resolved against the run directory, see
+    :meth:`RunDir.resolve_path`) and its stored ``policy_config`` dict (None when absent)."""
+    rd = run if isinstance(run, RunDir) else RunDir(run)
     raw = rd.require_kind(KIND, "a PPO training run")
     policy_cfg = raw.pop("policy_config", None)
+    try:
+        cfg = TrainConfig.from_dict(raw)
+    except (TypeError, ValueError, KeyError) as e:
+        raise CheckpointError(f"{rd.config_path}: invalid run config: {e}") from e
+    return dataclasses.replace(cfg, robots=tuple(rd.resolve_path(r) for r in cfg.robots)), policy_cfg
+
+
+def load_run(run: str | Path, checkpoint: str | None = None, log: Callable[[str], None] | None = None) -> Run:
+    """The PPO run's policy from its newest intact checkpoint, or from ``RUN/checkpoints/<checkpoint>``
+    (``log``: where a fallback from a corrupt newest checkpoint is reported, default stderr)."""
+    rd = RunDir(run)
+    cfg, policy_cfg = load_train_config(rd)
     if policy_cfg is None:
         raise CheckpointError(f"{rd.config_path}: missing field 'policy_config'")
     try:
-        cfg = TrainConfig.from_dict(raw)
         pcfg = config_from_dict(POLICIES[cfg.policy].config_cls, policy_cfg, f"{rd.config_path}: policy_config")
     except (TypeError, ValueError, KeyError) as e:
         raise CheckpointError(f"{rd.config_path}: invalid run config: {e}") from e
     policy = build_policy(cfg.policy, pcfg)
-    ckpt = load_checkpoint(rd.path if checkpoint is None else rd.checkpoint_path(checkpoint))
+    ckpt = load_checkpoint(rd.path, checkpoint, **({"log": log} if log else {}))
     load_model_weights(policy, ckpt["model"], str(ckpt["path"]))
     policy.eval()
     norm = RunningNormalizer.from_tensors(ckpt["extra"], "obs/", str(ckpt["path"])) if cfg.ppo.normalize_obs else None
@@ -74,25 +88,31 @@ def evaluate_policy(run: Run, robots: list, episodes: int = 1, deterministic: bo
 
 def pack_run(run: str | Path, out: str | Path, command: str | None = None) -> Path:
     """A weights-only copy of a trained run, small enough to ship: ``config.json``, ``context_bounds.json``,
-    the last checkpoint without optimizer state (``load_run`` works on it; ``--resume`` does not), and
-    ``training_summary.json`` (iterations, steps, first/last training return, the producing command, the
-    training robots' morphology hashes). Written atomically."""
+    the last checkpoint without optimizer state (``load_run`` works on it; ``--resume`` continues it with a
+    fresh optimizer), ``training_summary.json`` (iterations, steps, first/last training return, the
+    producing command, the training robots' morphology hashes) and copies of the training robots in
+    ``robots/``, which ``config.json`` names relative to the run. Written atomically."""
     src, out = RunDir(run), Path(out)
-    loaded = load_run(src.path)
     ckpt = load_checkpoint(src.path)
+    loaded = load_run(src.path, ckpt["path"].name)
     rows = src.read_metrics()
     if not rows:
         raise CheckpointError(f"{src.metrics_path}: empty training log")
+    missing = [f for f in loaded.config.robots if not Path(f).is_file()]
+    if missing:
+        raise CheckpointError(f"{src.config_path}: training robot {missing[0]} not found ({len(missing)} missing); "
+                              f"the packed run copies its robots")
     summary = {"source_run": str(src.path), "command": command, "policy": loaded.config.policy,
                "task": loaded.config.task, "iterations": rows[-1]["iteration"], "global_steps": rows[-1]["global_step"],
                "first_mean_return": rows[0].get("mean_return"), "last_mean_return": rows[-1].get("mean_return"),
                "best_mean_return": max((r.get("mean_return") or float("-inf")) for r in rows),
                "steps_per_s": float(np.mean([r["steps_per_s"] for r in rows])),
-               "robots": {Path(f).stem: morphology_hash(load_robot(f)) for f in loaded.config.robots
-                          if Path(f).exists()}}
+               "robots": {Path(f).stem: morphology_hash(load_robot(f)) for f in loaded.config.robots}}
     with atomic_dir(out) as tmp:
         dst = RunDir(tmp)
-        shutil.copyfile(src.config_path, dst.config_path)
+        raw = src.read_config()
+        kind = raw.pop("kind", KIND)
+        dst.write_config(kind, {**raw, "robots": dst.store_robots(loaded.config.robots)})
         shutil.copyfile(src.context_bounds_path, dst.context_bounds_path)
         save_checkpoint(tmp, ckpt["path"].name, loaded.policy, None, ckpt["extra"], ckpt["state"], keep=1)
         atomic_write_json(tmp / "training_summary.json", summary)

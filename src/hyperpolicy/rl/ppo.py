@@ -31,7 +31,7 @@ from hyperpolicy.morphology.features import ContextBounds
 from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.policies.base import ActorCritic
 from hyperpolicy.rl.config import TrainConfig
-from hyperpolicy.rl.evaluate import KIND, evaluate_policy, ppo_run
+from hyperpolicy.rl.evaluate import KIND, evaluate_policy, load_train_config, ppo_run
 from hyperpolicy.rl.losses import approx_kl, compute_gae, normalize_advantages, policy_loss, value_loss
 from hyperpolicy.runs import RunDir, TrainingDivergedError, load_checkpoint, load_model_weights, save_checkpoint
 from hyperpolicy.runs.checkpoint import optimizer_from_tensors
@@ -86,8 +86,9 @@ def lr_at(it: int, cfg) -> float:
 
 
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable[[str], None] = print,
-          max_iterations: int | None = None) -> Path:
-    """Train ``cfg`` into run directory ``out``; returns it. ``resume`` continues from its last checkpoint."""
+          max_iterations: int | None = None, checkpoint: str | None = None) -> Path:
+    """Train ``cfg`` into run directory ``out``; returns it. ``resume`` continues from its newest intact
+    checkpoint (or from ``checkpoint``, a name in ``RUN/checkpoints``), with the config saved in the run."""
     from torch.utils.tensorboard import SummaryWriter
 
     rd = RunDir(out)
@@ -95,16 +96,15 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
     p = cfg.ppo
     # ---------------------------------------------------------------------------------- SETUP
     if resume:
-        raw = rd.require_kind(KIND, "a PPO training run")
-        raw.pop("policy_config", None)  # derived (preset + overrides + env dims), stored for reference
-        try:
-            saved = TrainConfig.from_dict(raw)  # the architecture comes from the run, never from flags
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"{rd.config_path}: invalid run config: {e}") from e
+        saved, _ = load_train_config(rd)  # the architecture comes from the run, never from flags
         if saved.to_dict() != cfg.to_dict():
             log(f"resume: using the config saved in {rd.config_path}")
         cfg, p = saved, saved.ppo
-        ckpt = load_checkpoint(out)
+        ckpt = load_checkpoint(out, checkpoint, log=log)
+        set_aside = rd.set_aside_checkpoints_after(ckpt["path"].name)  # the next save writes their names again
+        if set_aside:
+            log(f"resume from {ckpt['path'].name}: set aside the newer checkpoint(s) {', '.join(set_aside)}")
+        rd.truncate_metrics(ckpt["state"]["iteration"])  # rows the interrupted process logged after it
     elif rd.exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
     torch.manual_seed(cfg.seed)
@@ -116,18 +116,24 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
     ret_norm = ReturnNormalizer(p.num_envs, p.gamma)
     ep_len_ema = np.full(env.pool_size, np.nan)
     start_it, global_step = 0, 0
+    recent_returns: list[float] = []  # the last 100 episode returns (mean_return), checkpointed
     rng = np.random.default_rng(cfg.seed)
     torch_gen = torch.Generator().manual_seed(cfg.seed)
     obs, _ = env.reset(seed=cfg.seed)
     if resume:
         load_model_weights(policy, ckpt["model"], str(ckpt["path"]))
-        optimizer_from_tensors(optimizer, ckpt["optimizer"], ckpt["optimizer_groups"])
+        if ckpt["optimizer_groups"]:
+            optimizer_from_tensors(optimizer, ckpt["optimizer"], ckpt["optimizer_groups"])
+        else:  # a packed run (rl.evaluate.pack_run) ships weights only
+            log(f"{ckpt['path']}: no optimizer state (a packed run); Adam starts afresh")
         st = ckpt["state"]
         start_it, global_step = st["iteration"], st["global_step"]
         obs_norm = RunningNormalizer.from_tensors(ckpt["extra"], "obs/", str(ckpt["path"])) or obs_norm
         ret_norm.stats = RunningNormalizer.from_tensors(ckpt["extra"], "ret/", str(ckpt["path"])) or ret_norm.stats
         ret_norm.ret = ckpt["extra"]["ret_running"].numpy().astype(np.float64)
         ep_len_ema = ckpt["extra"]["ep_len_ema"].numpy().astype(np.float64)
+        if "recent_returns" in ckpt["extra"]:  # absent in checkpoints written before it was saved
+            recent_returns = ckpt["extra"]["recent_returns"].numpy().astype(np.float64).tolist()
         rng.bit_generator.state = st["numpy_rng"]
         torch_gen.set_state(ckpt["extra"]["torch_rng"])
         env.set_state(st["env"])
@@ -136,14 +142,15 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             env.set_sampling_weights(_balanced_weights(ep_len_ema))
         log(f"resumed {out} at iteration {start_it} ({global_step} steps)")
     else:
-        rd.write_config(KIND, {**cfg.to_dict(), "policy_config": policy.config.to_dict()})
+        # the run keeps copies of its robots, named relative to it: it still resolves them after it moves
+        rd.write_config(KIND, {**cfg.to_dict(), "robots": rd.store_robots(cfg.robots),
+                               "policy_config": policy.config.to_dict()})
         bounds.save(rd.context_bounds_path)
     writer = SummaryWriter(str(rd.tb_dir), purge_step=global_step if resume else None)
     n_params = sum(x.numel() for x in policy.parameters())
     log(f"{cfg.policy} ({n_params / 1e6:.2f}M params) on {cfg.task}, {env.pool_size} robots, {p.num_envs} envs, "
         f"{p.num_iterations} iterations x {p.batch_size} steps")
     T, N = p.rollout_steps, p.num_envs
-    recent_returns: list[float] = []
     end_it = p.num_iterations if max_iterations is None else min(p.num_iterations, start_it + max_iterations)
     t_train = time.perf_counter()
 
@@ -263,7 +270,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             rd.append_metrics(row)
             # ----------------------------------------------------------------------------- SAVE
             if (it + 1) % p.checkpoint_every == 0 or it + 1 == end_it:
-                extra = {"ep_len_ema": ep_len_ema, "ret_running": ret_norm.ret, "torch_rng": torch_gen.get_state()}
+                extra = {"ep_len_ema": ep_len_ema, "ret_running": ret_norm.ret, "torch_rng": torch_gen.get_state(),
+                         "recent_returns": np.asarray(recent_returns, np.float64)}
                 extra.update(obs_norm.to_tensors("obs/"))
                 extra.update(ret_norm.stats.to_tensors("ret/"))
                 save_checkpoint(out, f"iter_{it + 1:06d}", policy, optimizer, extra,

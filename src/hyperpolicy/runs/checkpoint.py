@@ -14,13 +14,17 @@ Layout of one checkpoint (where it sits in a run directory: :mod:`hyperpolicy.ru
 :meth:`RunDir.is_complete` reads it.
 
 A truncated or corrupt file fails the hash check with a :class:`CheckpointError` naming it; a failed
-write never touches the previous checkpoint or the ``last`` pointer.
+write never touches the previous checkpoint or the ``last`` pointer. Loading a *run* (rather than one
+named checkpoint) falls back to the newest intact checkpoint when the newest is corrupt, and says so in
+one line; every trainer's resume and every loader gets this from :func:`load_checkpoint`.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +64,12 @@ def save_checkpoint(run_dir: str | os.PathLike, name: str, model: torch.nn.Modul
     ckpt_root = rd.checkpoints_dir
     final = rd.checkpoint_path(name)
     if final.exists():
-        raise CheckpointError(f"{final}: checkpoint already exists")
+        try:
+            verify_checkpoint(final)
+        except CheckpointError:  # a corrupt one that a resume fell back from: set it aside, write a good one
+            rd.set_aside_checkpoint(name)
+        else:
+            raise CheckpointError(f"{final}: checkpoint already exists")
     for k, v in model.state_dict().items():
         if not torch.isfinite(v).all():
             raise CheckpointError(f"refusing to save {final}: parameter '{k}' has NaN/Inf values")
@@ -97,9 +106,8 @@ def resolve(run_or_ckpt: str | os.PathLike) -> Path:
     return ckpt
 
 
-def load_checkpoint(run_or_ckpt: str | os.PathLike) -> dict[str, Any]:
-    """Verify and load a checkpoint. Returns {model, optimizer, optimizer_groups, extra, state, path}."""
-    ckpt = resolve(run_or_ckpt)
+def verify_checkpoint(ckpt: Path) -> None:
+    """Raise :class:`CheckpointError` naming the file unless every file of ``ckpt`` matches its manifest hash."""
     manifest_path = ckpt / "manifest.json"
     try:
         manifest = json.loads(manifest_path.read_text())
@@ -111,6 +119,10 @@ def load_checkpoint(run_or_ckpt: str | os.PathLike) -> dict[str, Any]:
             raise CheckpointError(f"{path}: missing checkpoint file")
         if sha256_file(path) != manifest.get(f):
             raise CheckpointError(f"{path}: content does not match the manifest hash (truncated or corrupt)")
+
+
+def _load_one(ckpt: Path) -> dict[str, Any]:
+    verify_checkpoint(ckpt)
     try:
         model = load_file(str(ckpt / "model.safetensors"))
         optimizer = load_file(str(ckpt / "optimizer.safetensors"))
@@ -120,6 +132,45 @@ def load_checkpoint(run_or_ckpt: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"{ckpt}: cannot read checkpoint: {e}") from e
     return {"model": model, "optimizer": optimizer, "optimizer_groups": state.pop("optimizer_param_groups", []),
             "extra": extra, "state": state, "path": ckpt}
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr)
+
+
+def load_checkpoint(run_or_ckpt: str | os.PathLike, checkpoint: str | None = None,
+                    log: Callable[[str], None] = _stderr) -> dict[str, Any]:
+    """Verify and load a checkpoint. Returns {model, optimizer, optimizer_groups, extra, state, path}.
+
+    ``run_or_ckpt`` is a checkpoint directory (loaded as it is), or a run directory: then ``checkpoint``
+    names one of its checkpoints (loaded as it is), or, when None, the newest intact checkpoint is loaded:
+    the one ``last`` names, else, if that one is corrupt, the newest older one that verifies, with one
+    line to ``log`` naming the corrupt checkpoint and the one used. When none verifies, the newest's
+    error is raised."""
+    p = Path(run_or_ckpt)
+    if checkpoint is None and ((p / "manifest.json").exists() or (p / "model.safetensors").exists()):
+        return _load_one(p)
+    rd = RunDir(p)
+    if checkpoint is not None:
+        ckpt = rd.checkpoint_path(checkpoint)
+        if not ckpt.is_dir():
+            have = ", ".join(rd.checkpoint_names()) or "none"
+            raise CheckpointError(f"{ckpt}: no such checkpoint (the run has: {have})")
+        return _load_one(ckpt)
+    newest = resolve(p)
+    try:
+        return _load_one(newest)
+    except CheckpointError as error:
+        for name in reversed(rd.checkpoint_names()):
+            if name >= newest.name:
+                continue
+            try:
+                loaded = _load_one(rd.checkpoint_path(name))
+            except CheckpointError:
+                continue
+            log(f"{error}; using checkpoint {name}, the newest intact one")
+            return loaded
+        raise
 
 
 def load_model_weights(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str) -> None:

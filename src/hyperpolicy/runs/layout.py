@@ -5,10 +5,14 @@ Every trainer (PPO, distillation, and the behaviour-cloning trainers to come) wr
     RUN/config.json              the run's full config + "kind" (which trainer wrote it); the architecture
                                  comes from here on resume and load, never from flags
     RUN/context_bounds.json      morphology-context scaling of the training robots (locomotion runs)
+    RUN/robots/<name>.xml        copies of the training robots; config.json names them relative to RUN, so the
+                                 run still resolves them after it moves (:meth:`RunDir.store_robots`)
     RUN/metrics.jsonl            one JSON row per logged iteration / epoch
     RUN/tb/                      TensorBoard event files
     RUN/checkpoints/<name>/      atomic checkpoints (:mod:`hyperpolicy.runs.checkpoint`)
     RUN/checkpoints/last         text file naming the newest good checkpoint
+    RUN/checkpoints/.set-aside-<name>/   a checkpoint that a resume from an older one set aside (corrupt, or
+                                 newer than the one resumed from); kept for inspection, ignored otherwise
 
 Nothing else in the package spells these names: code asks a :class:`RunDir`.
 """
@@ -17,11 +21,13 @@ from __future__ import annotations
 
 import json
 import os
+import re
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 from hyperpolicy.runs.errors import CheckpointError
-from hyperpolicy.utils.io import atomic_write_json
+from hyperpolicy.utils.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 CONFIG = "config.json"
 CONTEXT_BOUNDS = "context_bounds.json"
@@ -30,6 +36,8 @@ TENSORBOARD = "tb"
 CHECKPOINTS = "checkpoints"
 LAST = "last"
 STATE = "state.json"
+ROBOTS = "robots"
+SET_ASIDE = ".set-aside-"
 
 
 class RunDir:
@@ -52,6 +60,10 @@ class RunDir:
     @property
     def context_bounds_path(self) -> Path:
         return self.path / CONTEXT_BOUNDS
+
+    @property
+    def robots_dir(self) -> Path:
+        return self.path / ROBOTS
 
     @property
     def metrics_path(self) -> Path:
@@ -117,6 +129,65 @@ class RunDir:
         raw.pop("kind", None)
         return raw
 
+    # ---- robots ----------------------------------------------------------------------------
+    def store_robots(self, files: Iterable[str | os.PathLike]) -> list[str]:
+        """Copy robot MJCF files into ``RUN/robots/`` and return the paths to record in ``config.json``:
+        relative to the run (``robots/<name>.xml``), so they resolve wherever the run directory moves
+        (:meth:`resolve_path`). Two files with one name get ``<name>-1.xml``...; a file that names other
+        files (``file="..."``: meshes, includes) would not load from a copy and keeps its absolute path."""
+        stored, used = [], set()
+        for f in map(Path, files):
+            data = f.read_bytes()
+            if re.search(rb"\bfile\s*=", data):
+                stored.append(str(f.resolve()))
+                continue
+            name, k = f.name, 0
+            while name in used:
+                k += 1
+                name = f"{f.stem}-{k}{f.suffix}"
+            used.add(name)
+            dst = self.robots_dir / name
+            if not (dst.is_file() and dst.read_bytes() == data):
+                atomic_write_bytes(dst, data)
+            stored.append(f"{ROBOTS}/{name}")
+        return stored
+
+    def resolve_path(self, path: str) -> str:
+        """A path recorded in ``config.json``: relative to the run when the run holds it (``robots/...``),
+        else as recorded (absolute, or relative to the working directory in runs written before robots
+        were copied into the run)."""
+        p = Path(path)
+        if not p.is_absolute() and (self.path / p).exists():
+            return str(self.path / p)
+        return path
+
+    # ---- checkpoints -----------------------------------------------------------------------
+    def checkpoint_names(self) -> list[str]:
+        """Names of the checkpoint directories, oldest first (names sort by step; set-aside ones excluded)."""
+        if not self.checkpoints_dir.is_dir():
+            return []
+        return sorted(p.name for p in self.checkpoints_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+    def set_aside_checkpoint(self, name: str) -> Path:
+        """Move checkpoint ``name`` out of the way (to ``checkpoints/.set-aside-<name>``, numbered if taken)."""
+        src = self.checkpoint_path(name)
+        dst, k = self.checkpoints_dir / f"{SET_ASIDE}{name}", 0
+        while dst.exists():
+            k += 1
+            dst = self.checkpoints_dir / f"{SET_ASIDE}{name}.{k}"
+        os.replace(src, dst)
+        return dst
+
+    def set_aside_checkpoints_after(self, name: str) -> list[str]:
+        """Before continuing from checkpoint ``name``: set aside every newer one (corrupt ones, or those of
+        the branch not taken) and point ``last`` at ``name``. Returns the names set aside."""
+        newer = [n for n in self.checkpoint_names() if n > name]
+        for n in newer:
+            self.set_aside_checkpoint(n)
+        if newer:
+            atomic_write_text(self.last_pointer, name + "\n")
+        return newer
+
     def last_checkpoint(self) -> Path | None:
         """The newest good checkpoint (the ``last`` pointer), or None before the first one is written."""
         if not self.last_pointer.is_file():
@@ -147,6 +218,25 @@ class RunDir:
         """Add one row to ``metrics.jsonl``."""
         with open(self.metrics_path, "a") as f:
             f.write(json.dumps(row) + "\n")
+
+    def truncate_metrics(self, step: int, key: str = "iteration") -> int:
+        """Drop the rows logged after ``step`` (``row[key] > step``), atomically: on resume from a checkpoint
+        of ``step``, the rows of iterations after it were logged by the interrupted process and are logged
+        again. Returns how many rows were dropped."""
+        if not self.metrics_path.is_file():
+            return 0
+        lines = [line for line in self.metrics_path.read_text().splitlines() if line.strip()]
+        rows = []
+        for i, line in enumerate(lines):
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as e:
+                if i < len(lines) - 1:  # only the last row can be cut short by the kill that interrupted the run
+                    raise CheckpointError(f"{self.metrics_path}:{i + 1}: corrupt metrics row ({e})") from e
+        keep = [r for r in rows if r.get(key, 0) <= step]
+        if len(keep) != len(lines):
+            atomic_write_text(self.metrics_path, "".join(json.dumps(r) + "\n" for r in keep))
+        return len(lines) - len(keep)
 
     def read_metrics(self) -> list[dict[str, Any]]:
         """All rows of ``metrics.jsonl`` (empty list if there is none); a corrupt line names the file."""
