@@ -12,6 +12,7 @@ import torch
 
 from hyperpolicy.distill.cost import robot_obs, specialist_row, student_row, torch_policy_row
 from hyperpolicy.distill.train import load_student
+from hyperpolicy.keys import OBS_CONTEXT, OBS_PROPRIO
 from hyperpolicy.morphology.mjcf import from_mjcf
 from hyperpolicy.nn.flops import measured_flops
 from hyperpolicy.policies import build_policy, make_policy_config
@@ -52,6 +53,47 @@ def assert_timings(row: dict) -> None:
         (row["onnx_us"] is None and row["onnx_note"].startswith("export failed"))
 
 
+def assert_deployed_step(row: dict, policy, obs) -> None:
+    """A generating policy's row times the deployed step (generation once, reused), and the regenerating
+    step apart; the deployed step acts exactly as ``action_mean``."""
+    from hyperpolicy.distill.cost import _deployed_mean
+
+    generated = policy.actor.generation(obs)
+    assert generated is not None
+    assert torch.equal(_deployed_mean(policy, obs, generated), policy.action_mean(obs))
+    # the deployed step runs no generation: its FLOPs are the row's, measured directly (same basis as eager_us)
+    assert measured_flops(lambda: _deployed_mean(policy, obs, generated)) == row["flops_counter"]
+    assert row["eager_us_regen"] > 0 and row["generation_us"] > 0
+    assert (row["onnx_us_regen"] is not None and row["onnx_note_regen"] == "") or \
+        row["onnx_note_regen"].startswith("export failed")
+    assert_timings(row)
+
+
+def test_deployed_onnx_step_of_a_generating_policy_matches_eager(obs, tmp_path):
+    """The ONNX graph timed for a generating policy is its deployed step: generated tensors as constants."""
+    import onnxruntime as ort
+
+    from hyperpolicy.distill.cost import _ActorWrapper
+
+    _, policy = row_for("modumorph", obs, **TINY_TF, fa=True, hn=True, fa_hidden=8, hn_hidden=8)
+    keys = [OBS_PROPRIO, OBS_CONTEXT]
+    with torch.no_grad():  # as the cost rows generate
+        generated = policy.actor.generation(obs)
+    wrapper = _ActorWrapper(policy, keys, {k: v for k, v in obs.items() if k not in keys}, generated)
+    path = tmp_path / "m.onnx"
+    torch.onnx.export(wrapper, tuple(obs[k] for k in keys), str(path), input_names=keys, output_names=["action"],
+                      dynamo=False, opset_version=17)
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    feed = {i.name: obs[i.name].numpy() for i in sess.get_inputs()}
+    out = sess.run(None, feed)[0]
+    np.testing.assert_allclose(out, policy.action_mean(obs).detach().numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_a_policy_that_generates_nothing_has_no_regeneration_columns(obs):
+    row, _ = row_for("metamorph", obs, **TINY_TF)
+    assert not any(k.endswith("_regen") for k in row)
+
+
 def test_mlp_row_counts_by_hand(obs):
     row, policy = row_for("mlp", obs, hidden=(8,))  # no context: the L*S flattened states -> 8 -> L*J
     assert row["params_total"] == row["params_per_step"] == numel(policy.actor) == (L * S * 8 + 8) + (8 * L * J + L * J)
@@ -82,6 +124,8 @@ def test_transformer_rows_match_the_counter_with_and_without_fixed_attention(obs
     assert row["generation_flops"] > 0
     full = measured_flops(lambda: policy.action_mean(obs))  # generates again inside every call
     assert row["flops_counter"] + row["generation_flops"] == full
+    assert row["flops_counter_regen"] == full  # the per-step-regeneration figure, shown apart
+    assert_deployed_step(row, policy, obs)
 
 
 def test_hypernetwork_row_counts_the_generated_weights_per_step(obs):
@@ -94,6 +138,8 @@ def test_hypernetwork_row_counts_the_generated_weights_per_step(obs):
     assert 0 < numel(policy.actor, skip=hypernet) < numel(policy.actor)  # the prefixes name the hypernetwork
     assert row["flops_analytic"] == row["flops_counter"] == 79104  # the same per-step maths as MetaMorph
     assert row["generation_flops"] > 0
+    assert row["flops_counter_regen"] == row["flops_counter"] + row["generation_flops"]
+    assert_deployed_step(row, policy, obs)
 
 
 def test_specialist_row_counts_by_hand(student_dir, robots):

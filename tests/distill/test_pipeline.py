@@ -106,6 +106,11 @@ def test_bench_hyperdistill_tiny(tmp_path):
     assert p["targets"]["flops_ratio_thesis_teacher"] == pytest.approx(teacher["flops_counter"] / hd["flops_counter"])
     md = (docs / "hyperdistill.md").read_text()
     assert "thesis Table 7.1: 39.9 MFLOPs" in md
+    # the ModuMorph teacher is timed as deployed (generation once); regenerating every step is shown apart
+    assert teacher["flops_counter_regen"] == teacher["flops_counter"] + teacher["generation_flops"]
+    assert f"| {teacher['flops_counter_regen'] / 1e6:.2f}M / {teacher['eager_us_regen']:.0f} |" in md
+    assert p["targets"]["latency_ratio_thesis_teacher_eager_over_eager"] == pytest.approx(
+        teacher["eager_us"] / hd["eager_us"])
     ratio = p["teacher"]["train"] / p["zero_action"]["train"]
     assert f"The teacher returns {ratio:.2f}x the zero-action return on the training robots" in md
     assert re.search(r"Machine: .*logical cores", md)

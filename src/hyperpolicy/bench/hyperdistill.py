@@ -266,6 +266,12 @@ def run(args) -> int:
             "flops_ratio_cpu_teacher": cost["teacher"]["flops_counter"] / hd["flops_counter"],
             "latency_ratio_cpu_teacher_eager_over_numpy": cost["teacher"]["eager_us"] / hd["numpy_us"],
             "latency_ratio_thesis_teacher_eager_over_numpy": cost["teacher_thesis"]["eager_us"] / hd["numpy_us"],
+            # like with like: both torch eager, both onnxruntime (the teacher's step reuses its generation)
+            "latency_ratio_thesis_teacher_eager_over_eager": cost["teacher_thesis"]["eager_us"] / hd["eager_us"],
+            "latency_ratio_cpu_teacher_eager_over_eager": cost["teacher"]["eager_us"] / hd["eager_us"],
+            **{f"latency_ratio_{k}_onnx_over_onnx": cost[c]["onnx_us"] / hd["onnx_us"]
+               for k, c in (("thesis_teacher", "teacher_thesis"), ("cpu_teacher", "teacher"))
+               if cost[c]["onnx_us"] is not None and hd["onnx_us"] is not None},
         }
         if "hyperdistill" in summary:
             for k in ("train", "test"):
@@ -385,18 +391,22 @@ def _markdown(p: dict, students: list[str]) -> str:
         "## Inference cost (shape of thesis Table 7.1)", "",
         f"Measured in one process, batch 1, one thread, on held-out robot `{s['cost_robot']}` "
         f"({s['cost_robot_limbs']} limbs; Transformers always run the 12 padded tokens). FLOPs: analytic 2·M·N per "
-        "linear layer and torch's FlopCounterMode (generation excluded). Latency: median per control step.", "",
+        "linear layer and torch's FlopCounterMode. Latency: median per control step. FLOPs and latencies are of "
+        "the deployed step: a policy that generates per robot (HN weights, fixed attention) generates once and "
+        "its step reuses the result; the step that regenerates every call is the last column.", "",
         "| method | params per step | params total | FLOPs (analytic) | FLOPs (counter) | eager (µs) | numpy (µs) "
-        "| onnxruntime (µs) | generation (FLOPs / µs, once per robot) |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| onnxruntime (µs) | generation (FLOPs / µs, once per robot) | regenerating every step (FLOPs / eager µs) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in c.values():
         gen = (f"{r['generation_flops'] / 1e6:.1f}M / {r['generation_us']:.0f}" if r.get("generation_flops") else "–")
+        regen = (f"{r['flops_counter_regen'] / 1e6:.2f}M / {r['eager_us_regen']:.0f}" if "eager_us_regen" in r
+                 else "–")
         onnx = _fmt(r["onnx_us"], 0) if r["onnx_us"] is not None else f"n/a ({r.get('onnx_note', '')})"
         lines.append(f"| {r['method']} | {r['params_per_step'] / 1e6:.3f}M | {r['params_total'] / 1e6:.3f}M | "
                      f"{_fmt(r['flops_analytic'] / 1e6 if r['flops_analytic'] else None, 2)}M | "
                      f"{r['flops_counter'] / 1e6:.2f}M | {_fmt(r['eager_us'], 0)} | {_fmt(r['numpy_us'], 0)} | "
-                     f"{onnx} | {gen} |")
+                     f"{onnx} | {gen} | {regen} |")
     if hd:
         lines += ["", "HyperDistill 'params per step' is the generated base MLP of this robot; 'params total' is the "
                   "hypernetwork. ModuMorph 'params per step' counts the generated per-limb layers instead of the HN. "
@@ -414,7 +424,14 @@ def _markdown(p: dict, students: list[str]) -> str:
                   f"{t['latency_ratio_thesis_teacher_eager_over_numpy']:.0f}x | "
                   f"{'yes' if t['latency_ratio_thesis_teacher_eager_over_numpy'] >= 50 else 'no'} |",
                   f"| same, cpu teacher | {t['latency_ratio_cpu_teacher_eager_over_numpy']:.0f}x | "
-                  f"{'yes' if t['latency_ratio_cpu_teacher_eager_over_numpy'] >= 50 else 'no'} |"]
+                  f"{'yes' if t['latency_ratio_cpu_teacher_eager_over_numpy'] >= 50 else 'no'} |",
+                  f"| (like with like: teacher / specialist, both torch eager; thesis-size, cpu teacher) | "
+                  f"{t['latency_ratio_thesis_teacher_eager_over_eager']:.1f}x, "
+                  f"{t['latency_ratio_cpu_teacher_eager_over_eager']:.1f}x | |",
+                  *([f"| (like with like: both onnxruntime; thesis-size, cpu teacher) | "
+                     f"{_fmt(t.get('latency_ratio_thesis_teacher_onnx_over_onnx'), 1)}x, "
+                     f"{_fmt(t.get('latency_ratio_cpu_teacher_onnx_over_onnx'), 1)}x | |"]
+                    if any(k.endswith("_onnx_over_onnx") for k in t) else [])]
         for k, lab in (("train", "training"), ("test", "held-out")):
             if f"return_ratio_{k}" in t:
                 v = t[f"return_ratio_{k}"]

@@ -42,6 +42,7 @@ def run(args) -> int:
     import torch
 
     from hyperpolicy.distill.cost import median_us, robot_obs, teacher_row
+    from hyperpolicy.distill.export import SpecialistModule
     from hyperpolicy.distill.pipeline import PipelineConfig, run_pipeline
     from hyperpolicy.keys import OBS_PROPRIO
     from hyperpolicy.runtime import Specialist
@@ -81,7 +82,12 @@ def run(args) -> int:
                                                                 teacher.bounds), teacher.normalize)
         sp = Specialist.load(out / "specialists" / f"{Path(robot).stem}.npz")
         state = robot_obs(robot, teacher.task, teacher.task_overrides, None)[OBS_PROPRIO][0, : sp.n]
-        srow = {"params": sp.num_params, "flops": sp.flops, "numpy_us": median_us(lambda: sp.forward(state), 2000)}
+        module = SpecialistModule(sp.arrays, sp.meta).eval()
+        x = torch.from_numpy(state.astype(np.float32))[None]
+        with torch.no_grad():
+            eager_us = median_us(lambda: module(x))
+        srow = {"params": sp.num_params, "flops": sp.flops, "numpy_us": median_us(lambda: sp.forward(state), 2000),
+                "eager_us": eager_us}
     finally:
         torch.set_num_threads(threads)
     r.times_s["cost"] = time.perf_counter() - t0
@@ -90,6 +96,8 @@ def run(args) -> int:
            for key, src in (("teacher", "teacher"), ("specialist", "student"), ("zero_action", "zero_action"))}
     rows = [(f"teacher ({teacher.config.policy}, torch eager)", res["teacher"], trow["params_per_step"],
              trow["flops_counter"], trow["eager_us"]),
+            ("HyperDistill specialist (torch eager)", res["specialist"], srow["params"], srow["flops"],
+             srow["eager_us"]),
             ("HyperDistill specialist (numpy)", res["specialist"], srow["params"], srow["flops"], srow["numpy_us"])]
     header = f"{'policy':<36}{'train return':>14}{'held-out return':>17}{'params':>10}{'FLOPs/step':>12}{'latency':>12}"
     lines = [header]
@@ -98,7 +106,9 @@ def run(args) -> int:
     z = res["zero_action"]
     lines.append(f"{'zero action (no torque, reference)':<36}{z['train']:>14.1f}{z['test']:>17.1f}")
     ratio = f"teacher / specialist: {trow['flops_counter'] / srow['flops']:.1f}x FLOPs, " \
-            f"{trow['eager_us'] / srow['numpy_us']:.1f}x latency on `{Path(robot).stem}` ({sp.n} limbs)"
+            f"{trow['eager_us'] / srow['eager_us']:.1f}x latency (both torch eager; " \
+            f"{trow['eager_us'] / srow['numpy_us']:.1f}x against the numpy specialist) on `{Path(robot).stem}` " \
+            f"({sp.n} limbs)"
     reading = _reading(res)
     print("\n" + "\n".join(lines) + "\n" + ratio + "\n" + reading)
     total = time.perf_counter() - t_all

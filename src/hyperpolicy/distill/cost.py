@@ -1,8 +1,13 @@
 """Inference cost of teachers, students and specialists on one robot at batch 1 (thesis Table 7.1).
 
-Columns: parameters that run per control step (and all trainable ones), FLOPs per step (analytic
-2 M N counting and torch's FlopCounterMode), median batch-1 latency per control step for torch eager,
-the numpy runtime and onnxruntime, and the cost of the one generation call per robot.
+Every row states one deployed control step, on one basis for FLOPs and latency: a policy that generates
+per robot (ModuMorph's HN weights and fixed attention, HyperDistill's base MLP) generates once, and the
+step reuses what it generated (``forward(obs, generated)``). Columns: parameters that run per control step
+(and all trainable ones), FLOPs per step (analytic 2 M N counting and torch's FlopCounterMode), median
+batch-1 latency per step for torch eager and onnxruntime (each of the same deployed step), the numpy
+runtime (specialists), and the cost of the one generation call per robot. For generating torch policies
+the step that regenerates every call (what ``action_mean`` does during training) is reported beside it
+(``*_regen``), never in the deployed columns.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from hyperpolicy.distill.export import SpecialistModule, generate_specialist, wr
 from hyperpolicy.distill.students import flops_per_step_mlp, robot_table, student_inputs
 from hyperpolicy.envs.locomotion import LocomotionEnv
 from hyperpolicy.envs.locomotion.env import load_robot
-from hyperpolicy.keys import OBS_CONTEXT, OBS_PROPRIO
+from hyperpolicy.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_PROPRIO
 from hyperpolicy.nn.flops import count_params, measured_flops
 from hyperpolicy.policies.hyperdistill import HyperDistillNet
 from hyperpolicy.policies.metamorph.model import transformer_analytic_flops
@@ -73,42 +78,59 @@ def _onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
 
 
 class _ActorWrapper(torch.nn.Module):
-    """A policy's ``action_mean`` as a function of plain tensors (for ONNX export)."""
+    """A policy's deployed step as a function of plain tensors (for ONNX export): ``action_mean``, or with
+    ``generated`` the actor's step that reuses the generated tensors (they become graph constants)."""
 
-    def __init__(self, policy: torch.nn.Module, keys: list[str], extra: dict[str, torch.Tensor]):
+    def __init__(self, policy: torch.nn.Module, keys: list[str], extra: dict[str, torch.Tensor], generated=None):
         super().__init__()
-        self.policy, self.keys, self.extra = policy, keys, extra
+        self.policy, self.keys, self.extra, self.generated = policy, keys, extra, generated
 
     def forward(self, *xs):
-        return self.policy.action_mean({**self.extra, **dict(zip(self.keys, xs))})
+        obs = {**self.extra, **dict(zip(self.keys, xs))}
+        if self.generated is None:
+            return self.policy.action_mean(obs)
+        return _deployed_mean(self.policy, obs, self.generated)
+
+
+def _deployed_mean(policy: torch.nn.Module, obs: dict[str, torch.Tensor], generated) -> torch.Tensor:
+    """``policy.action_mean(obs)`` with the actor reusing ``generated`` (its ``generation(obs)``)."""
+    mean = policy.actor(obs, generated).flatten(1)  # (B, L, J) -> (B, L*J)
+    return mean * obs[OBS_ACTION_MASK].to(mean.dtype)
 
 
 @torch.no_grad()
 def policy_row(name: str, policy: torch.nn.Module, actor: torch.nn.Module, obs: dict[str, torch.Tensor],
-               analytic: int | None, generate=None) -> dict[str, Any]:
-    """Cost row of a torch policy: ``policy.action_mean(obs)`` on a batch-1 obs dict."""
-    action_mean = policy.action_mean
+               analytic: int | None, generated=None, generate=None) -> dict[str, Any]:
+    """Cost row of a torch policy's deployed step on a batch-1 obs dict: ``policy.action_mean(obs)``, or,
+    for a policy that generates per robot, the actor reusing ``generated`` (the result of ``generate()``,
+    timed and counted as the generation call), with the regenerating ``action_mean`` in ``*_regen``."""
+    step = (lambda: policy.action_mean(obs)) if generated is None else (lambda: _deployed_mean(policy, obs, generated))
     row: dict[str, Any] = {"method": name, "params_total": count_params(actor), "params_per_step": count_params(actor),
-                           "flops_analytic": analytic, "flops_counter": measured_flops(lambda: action_mean(obs)),
-                           "eager_us": median_us(lambda: action_mean(obs)), "numpy_us": None}
+                           "flops_analytic": analytic, "flops_counter": measured_flops(step),
+                           "eager_us": median_us(step), "numpy_us": None}
     keys = [OBS_PROPRIO, OBS_CONTEXT]
-    wrapper = _ActorWrapper(policy, keys, {k: v for k, v in obs.items() if k not in keys})
-    row["onnx_us"], row["onnx_note"] = _onnx_latency(wrapper, tuple(obs[k] for k in keys), keys)
-    if generate is not None:
+    extra = {k: v for k, v in obs.items() if k not in keys}
+    inputs = tuple(obs[k] for k in keys)
+    row["onnx_us"], row["onnx_note"] = _onnx_latency(_ActorWrapper(policy, keys, extra, generated), inputs, keys)
+    if generated is not None:
         row["generation_flops"] = measured_flops(generate)
         row["generation_us"] = median_us(generate, n=30, warmup=3)
-        # a generating policy re-generates every call; its deployed cost per step is without generation
-        row["flops_counter"] -= row["generation_flops"]
+        regen = lambda: policy.action_mean(obs)  # noqa: E731 - generates again inside every call
+        row["flops_counter_regen"] = measured_flops(regen)
+        row["eager_us_regen"] = median_us(regen)
+        row["onnx_us_regen"], row["onnx_note_regen"] = _onnx_latency(_ActorWrapper(policy, keys, extra), inputs, keys)
     return row
 
 
 @torch.no_grad()
 def torch_policy_row(name: str, policy: torch.nn.Module, obs: dict[str, torch.Tensor]) -> dict[str, Any]:
     """Cost row of a torch policy (PPO actor-critic or distilled student) on its batch-1 inputs ``obs``.
-    The actor states its own cost (``LimbNetwork.generation``, ``step_params``, ``analytic_flops``)."""
+    The actor states its own cost (``LimbNetwork.generation``, ``step_params``, ``analytic_flops``); a
+    generating actor generates once and its step reuses the result, as deployed."""
     actor = policy.actor
-    gen = (lambda: actor.generation(obs)) if actor.generation(obs) is not None else None
-    row = policy_row(name, policy, actor, obs, actor.analytic_flops(), gen)
+    generated = actor.generation(obs)
+    row = policy_row(name, policy, actor, obs, actor.analytic_flops(), generated,
+                     (lambda: actor.generation(obs)) if generated is not None else None)
     row["params_per_step"] = actor.step_params()
     return row
 

@@ -119,7 +119,9 @@ class LimbNetwork(nn.Module):
     def generation(self, obs: Batch) -> Any:
         """Run the per-robot step that a deployment does once per robot, for the robots of ``obs``
         (hypernetwork-generated weights, fixed attention): the same call ``forward`` makes. Returns what
-        it generates; None (the default) for a network that generates nothing."""
+        it generates; None (the default) for a network that generates nothing. A network that generates
+        takes the result back as ``forward(obs, generated)``, which then skips generation (a deployed
+        control step for the same robots)."""
         return None
 
     def step_params(self) -> int:
@@ -181,13 +183,13 @@ def policy_cost(policy: nn.Module, obs: Batch) -> dict[str, int]:
     single-robot batch ``obs`` (B = 1), as torch's FLOP counter measures it: actor parameters
     (``actor_params``; ``step_params`` of them run per step), FLOPs of one generation call
     (``generation_flops``, once per robot; 0 when the actor generates nothing) and FLOPs per control
-    step after generation (``step_flops``: the actor regenerates on every call, so generation is
-    subtracted)."""
+    step as deployed (``step_flops``: the actor's step reusing what it generated, ``forward(obs, generated)``)."""
     actor: LimbNetwork = policy.actor
     generation = measured_flops(lambda: actor.generation(obs))
-    total = measured_flops(lambda: policy.action_mean(obs))
+    generated = actor.generation(obs)
+    step = (lambda: policy.action_mean(obs)) if generated is None else (lambda: actor(obs, generated))
     return {"actor_params": count_params(actor), "step_params": actor.step_params(),
-            "step_flops": total - generation, "generation_flops": generation}
+            "step_flops": measured_flops(step), "generation_flops": generation}
 
 
 def token_inputs(obs: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:

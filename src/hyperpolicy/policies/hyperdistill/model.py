@@ -241,9 +241,13 @@ class HyperDistillNet(LimbNetwork):
     def analytic_flops(self) -> int:
         return base_mlp_flops(self.cfg, self.out_dim)
 
-    def forward(self, obs: Batch) -> torch.Tensor:
+    def forward(self, obs: Batch, generated: dict[str, torch.Tensor] | None = None) -> torch.Tensor:
+        """(B, L, out_dim). ``generated``: ``generation(obs)`` of the same robots, reused instead of generating."""
         x, limb_mask = obs[OBS_PROPRIO], obs[OBS_LIMB_MASK]  # (B, L, S), (B, L)
-        params, groups = self._generate_batch(obs)  # {name: (U, ...)}
+        if generated is None:
+            params, groups = self._generate_batch(obs)  # {name: (U, ...)}
+        else:
+            params, groups = generated, group_by_robot(obs[OBS_CONTEXT], limb_mask)
         hm = self.heightmap_features(obs.get(OBS_HEIGHTMAP))  # (B, Hm) | None
         # the batch as padded (U, C, ...) blocks, one per robot: one bmm per layer for all robots
         hm_pad = groups.pad(hm) if hm is not None else None

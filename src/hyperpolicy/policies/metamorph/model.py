@@ -145,10 +145,13 @@ class TransformerLimbNet(LimbNetwork):
     def analytic_flops(self) -> int:
         return transformer_analytic_flops(self.cfg, self.fa, self.out_dim)
 
-    def forward(self, obs: Batch) -> torch.Tensor:
+    def forward(self, obs: Batch, generated=None) -> torch.Tensor:
+        """(B, L, out_dim). ``generated``: ``generation(obs)`` of the same robots, reused instead of generating."""
         tokens, pad, hm = token_inputs(obs)  # (B, L, S+C), (B, L), (B, H) | None
         B, L, _ = tokens.shape
-        params, attn, groups = self.generate(obs, pad) if (self.hn or self.fa) else (None, None, None)
+        if generated is None:
+            generated = self.generate(obs, pad) if (self.hn or self.fa) else (None, None, None)
+        params, attn, groups = generated
         if params is not None:
             x = grouped_linear(tokens, self.hn_targets["embed"], params["embed"], groups)  # (B, L, d)
         else:
