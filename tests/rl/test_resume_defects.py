@@ -213,3 +213,19 @@ def test_the_shipped_teacher_resolves_its_robots_and_resumes(tmp_path, capsys):
     assert "no optimizer state (a packed run); Adam starts afresh" in out
     assert RunDir(copy).last_state()["iteration"] == iteration + 1
     assert RunDir(copy).read_metrics()[-1]["iteration"] == iteration + 1
+
+
+def test_save_sets_aside_a_corrupt_checkpoint_of_the_same_name_and_refuses_an_intact_one(tmp_path):
+    """What a trainer without its own set-aside step meets after a fallback (distillation's resume)."""
+    from hyperpolicy.runs import save_checkpoint
+    from hyperpolicy.runs.errors import CheckpointError
+
+    model = torch.nn.Linear(2, 1)
+    save_checkpoint(tmp_path, "epoch_00001", model, None, {}, {"epoch": 1})
+    with pytest.raises(CheckpointError, match="already exists"):
+        save_checkpoint(tmp_path, "epoch_00001", model, None, {}, {"epoch": 1})
+    corrupt(tmp_path / "checkpoints" / "epoch_00001")
+    save_checkpoint(tmp_path, "epoch_00001", model, None, {}, {"epoch": 1})
+    assert load_checkpoint(tmp_path)["state"]["epoch"] == 1
+    assert (tmp_path / "checkpoints" / ".set-aside-epoch_00001").is_dir()
+    assert RunDir(tmp_path).checkpoint_names() == ["epoch_00001"]
