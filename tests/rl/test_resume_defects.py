@@ -60,7 +60,7 @@ def assert_same_weights(a, b):
     (["--lr", "0.1"], "--lr 0.1 conflicts with the run's config (lr = 0.0003"),
     (["--policy", "metamorph"], '--policy "metamorph" conflicts with the run\'s config (policy = "mlp"'),
     (["--seed", "5"], "--seed 5 conflicts with the run's config (seed = 0"),
-    (["--ppo-config", '{"epochs": 3}'], "--ppo-config 3 conflicts with the run's config (epochs = 1"),
+    (["--ppo-config", '{"epochs": 3}'], "--ppo-config '{\"epochs\": 3}' conflicts with the run's config (epochs = 1"),
     (["--hidden", "8"], "--hidden [8] conflicts with the run's config (hidden = [16]"),
     (["--episode-length", "30"], "--episode-length 30 conflicts with the run's config (episode_length = 20"),
     (["--ppo-preset", "cpu"], "--ppo-preset cannot be combined with --resume"),
@@ -99,6 +99,9 @@ def test_total_steps_extends_a_finished_run(robot, tmp_path, capsys):
     finished = weights(run)
     assert main(["train", "--out", str(run), "--resume", "--total-steps", str(BATCH)]) == 2  # below its progress
     assert "already trained 64 steps" in capsys.readouterr().err
+    assert main(["train", "--out", str(run), "--resume", "--total-steps", "0"]) == 2
+    assert "--total-steps 0: PPOConfig.total_steps must be positive" in capsys.readouterr().err
+    assert RunDir(run).read_config()["ppo"]["total_steps"] == 2 * BATCH
     assert main(["train", "--out", str(run), "--resume", "--total-steps", str(4 * BATCH)]) == 0
     assert "budget is now 128 steps (4 iterations; it was 64)" in capsys.readouterr().out
     rd = RunDir(run)

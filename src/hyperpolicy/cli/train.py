@@ -160,24 +160,25 @@ def check_resume_flags(args, cfg: TrainConfig, rd: RunDir) -> int | None:
         ("--policy-config", flags["policy"], lambda: flags["policy"].values(args, cfg.policy), saved_policy),
         ("--task-config", flags["task"], lambda: flags["task"].values(args, cfg.task), dataclasses.asdict(task_cfg)),
     )
-    given = [(f"--{k}", k, getattr(args, k), getattr(cfg, k)) for k in ("policy", "task", "seed", "preset")
-             if getattr(args, k) is not None]  # (option, field, given value, the run's value)
+    given = [(f"--{k} {_show(getattr(args, k))}", k, getattr(args, k), getattr(cfg, k))
+             for k in ("policy", "task", "seed", "preset")
+             if getattr(args, k) is not None]  # (option as given, field, given value, the run's value)
     try:
         for json_option, fl, flag_values, saved in sources:
-            given += [(json_option, k, v, saved.get(k, _MISSING))
+            given += [(f"{json_option} '{json.dumps({k: v})}'", k, v, saved.get(k, _MISSING))
                       for k, v in json_arg(getattr(args, json_option[2:].replace("-", "_")), json_option).items()]
-            given += [(fl.fields[k], k, v, saved.get(k, _MISSING)) for k, v in flag_values().items()]
+            given += [(f"{fl.fields[k]} {_show(v)}", k, v, saved.get(k, _MISSING)) for k, v in flag_values().items()]
     except ConfigFlagError as e:
         raise CLIError(str(e)) from e
     total_steps = None
     for option, name, value, saved in given:
-        if option in ("--total-steps", "--ppo-config") and name == "total_steps":
-            total_steps = int(value)
+        if name == "total_steps" and option.startswith(("--total-steps", "--ppo-config")):
+            total_steps = value
             continue
         if saved is _MISSING:
             raise CLIError(f"{option}: '{name}' is not a field of the run's config ({rd.config_path})")
         if _plain(value) != _plain(saved):
-            raise CLIError(f"{option} {_show(value)} conflicts with the run's config ({name} = {_show(saved)} in "
+            raise CLIError(f"{option} conflicts with the run's config ({name} = {_show(saved)} in "
                            f"{rd.config_path}); with --resume the run's config is used (only --total-steps may "
                            f"change, to extend the run)")
     if args.robots is not None:
@@ -207,6 +208,10 @@ def _show(value) -> str:
 def extend_budget(rd: RunDir, cfg: TrainConfig, total_steps: int) -> None:
     """Give the run a new ``total_steps`` (its only budget field) in ``RUN/config.json``; a budget below
     what the run has already trained is refused."""
+    try:
+        dataclasses.replace(cfg.ppo, total_steps=total_steps)
+    except (TypeError, ValueError) as e:
+        raise CLIError(f"--total-steps {total_steps}: {e}") from e
     state = rd.last_state() or {}
     done_steps = int(state.get("global_step", 0))
     new_iters = max(1, total_steps // cfg.ppo.batch_size)
