@@ -200,20 +200,37 @@ def test_pack_run_copies_the_robots_and_names_them_relative(robot, tmp_path):
     assert Path(loaded.config.robots[0]).read_bytes() == (tmp_path / "moved" / "robots" / Path(robot).name).read_bytes()
 
 
+def teacher_copy(tmp_path) -> Path:
+    copy = tmp_path / "teacher"  # a user's copy, somewhere else
+    shutil.copytree(TEACHER, copy)
+    return copy
+
+
 def test_the_shipped_teacher_resolves_its_robots_and_resumes(tmp_path, capsys):
     summary = json.loads((TEACHER / "training_summary.json").read_text())
     cfg, _ = load_train_config(TEACHER)
     assert len(cfg.robots) == 12
     assert {Path(f).stem: morphology_hash(load_robot(f)) for f in cfg.robots} == summary["robots"]
-    copy = tmp_path / "teacher"  # a user's copy, somewhere else
-    shutil.copytree(TEACHER, copy)
+    copy = teacher_copy(tmp_path)
     iteration = RunDir(copy).last_state()["iteration"]
-    steps = (iteration + 1) * cfg.ppo.batch_size
-    assert main(["train", "--out", str(copy), "--resume", "--total-steps", str(steps), "--num-workers", "0"]) == 2
+    assert main(["train", "--out", str(copy), "--resume", "--num-workers", "0"]) == 2
     assert "--num-workers 0 conflicts" in capsys.readouterr().err
-    assert main(["train", "--out", str(copy), "--resume", "--total-steps", str(steps)]) == 0
+    # the finished run resumes: its whole setup (weights, normalisers, the 12 robots' env snapshot) loads
+    # and no iteration is left to run; the slow test below trains one more
+    assert main(["train", "--out", str(copy), "--resume"]) == 0
     out = capsys.readouterr().out
     assert "no optimizer state (a packed run); Adam starts afresh" in out
+    assert f"resumed {copy} at iteration {iteration}" in out
+    assert RunDir(copy).last_state()["iteration"] == iteration
+
+
+@pytest.mark.slow
+def test_the_shipped_teacher_trains_on_after_extending_its_budget(tmp_path, capsys):
+    copy = teacher_copy(tmp_path)
+    cfg, _ = load_train_config(copy)
+    iteration = RunDir(copy).last_state()["iteration"]
+    steps = (iteration + 1) * cfg.ppo.batch_size
+    assert main(["train", "--out", str(copy), "--resume", "--total-steps", str(steps)]) == 0
     assert RunDir(copy).last_state()["iteration"] == iteration + 1
     assert RunDir(copy).read_metrics()[-1]["iteration"] == iteration + 1
 
