@@ -159,9 +159,13 @@ def test_every_family_states_its_traits():
     assert make_policy_config("metamorph_star", "cpu").d_model == 64
     assert make_policy_config("multi_robot_mlp", "cpu").hidden == (256, 256, 256)
     # the MLPs train without KL early stopping; the Transformer and HN families keep the PPO preset's
-    assert ppo_overrides("mlp") == ppo_overrides("multi_robot_mlp") == {"target_kl": None}
+    assert ppo_overrides("mlp", "thesis") == ppo_overrides("multi_robot_mlp") == {"target_kl": None}
+    # the single-robot MLP's cpu preset: constant LR and no value clipping (docs/design.md, PPO sample efficiency)
+    assert ppo_overrides("mlp") == {"target_kl": None, "cosine": False, "value_clip": None}
     for name in ("metamorph", "metamorph_star", "modumorph", "hyperdistill"):
-        assert ppo_overrides(name) == {}
+        assert ppo_overrides(name) == ppo_overrides(name, "thesis") == {}
+    with pytest.raises(ValueError, match="unknown preset 'huge'"):
+        ppo_overrides("mlp", "huge")
     with pytest.raises(ValueError, match="unknown policy 'nope'"):
         ppo_overrides("nope")
     with pytest.raises(ValueError, match="unknown preset 'huge'"):

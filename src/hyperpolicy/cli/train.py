@@ -96,7 +96,8 @@ def train_config(args) -> TrainConfig:
     try:
         policy = {**json_arg(args.policy_config, "--policy-config"), **flags["policy"].values(args, args.policy)}
         task = {**json_arg(args.task_config, "--task-config"), **flags["task"].values(args, args.task)}
-        ppo = {**PPO_PRESETS[args.ppo_preset or args.preset](args.task).__dict__, **ppo_overrides(args.policy),
+        ppo_preset = args.ppo_preset or args.preset
+        ppo = {**PPO_PRESETS[ppo_preset](args.task).__dict__, **ppo_overrides(args.policy, ppo_preset),
                **json_arg(args.ppo_config, "--ppo-config"), **flags["ppo"].values(args)}
     except ConfigFlagError as e:
         raise CLIError(str(e)) from e

@@ -8,7 +8,8 @@ Each policy family owns its traits, next to its config (``PolicyConfig`` classme
 - ``presets()``: the model sizes ``thesis`` (Transformers d 128, 5 layers, 2 heads, feed-forward
   1024; MLP 3 x 256) and ``cpu`` (d 64, 3 layers, 2 heads, feed-forward 256; MLP 3 x 256), fitted
   to a 2-core machine; HyperDistill has one size.
-- ``ppo_overrides()``: PPO fields the family fixes (the MLPs: no KL early stopping).
+- ``ppo_overrides(preset)``: PPO fields the family sets on top of a PPO preset (the MLPs: no KL early
+  stopping; the single-robot MLP's ``cpu``: constant learning rate, no value clipping).
 """
 
 from __future__ import annotations
@@ -58,9 +59,12 @@ def make_policy_config(name: str, preset: str = "cpu", **overrides) -> PolicyCon
     return from_dict(cls, {**presets[preset], **overrides})
 
 
-def ppo_overrides(name: str) -> dict[str, Any]:
-    """PPO config fields that policy ``name``'s family fixes (``PolicyConfig.ppo_overrides``)."""
-    return _entry(name).config_cls.ppo_overrides()
+def ppo_overrides(name: str, preset: str = "cpu") -> dict[str, Any]:
+    """PPO config fields that policy ``name``'s family sets on top of PPO preset ``preset``
+    (``PolicyConfig.ppo_overrides``)."""
+    if preset not in PRESET_NAMES:
+        raise ValueError(f"unknown preset '{preset}'; available: {list(PRESET_NAMES)}")
+    return _entry(name).config_cls.ppo_overrides(preset)
 
 
 def build_policy(name: str, config: PolicyConfig) -> ActorCritic:

@@ -67,9 +67,10 @@ class PolicyConfig:
         return {name: {} for name in PRESET_NAMES}
 
     @classmethod
-    def ppo_overrides(cls) -> dict[str, Any]:
-        """PPO config fields this family sets on top of any PPO preset (a family trait, not a tuning
-        choice: e.g. the MLPs train without KL early stopping)."""
+    def ppo_overrides(cls, preset: str = "cpu") -> dict[str, Any]:
+        """PPO config fields this family sets on top of PPO preset ``preset`` (one of ``PRESET_NAMES``):
+        family traits (e.g. the MLPs train without KL early stopping) and, for ``cpu``, the settings
+        that were measured to work for this family on a short run. The default sets nothing."""
         return {}
 
     def __post_init__(self):
@@ -197,6 +198,13 @@ def token_inputs(obs: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor |
     return tokens, pad, obs.get(OBS_HEIGHTMAP)
 
 
+ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh}
+"""Hidden-layer activations by config name."""
+INITS = ("torch", "orthogonal")
+"""Weight inits by config name: ``torch`` (PyTorch's default Linear init) or ``orthogonal``
+(Stable-Baselines3's: orthogonal weights, zero biases; see :func:`orthogonal_init_`)."""
+
+
 def mlp(sizes: list[int], activation: type[nn.Module] = nn.ReLU, last_activation: bool = False) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
@@ -204,3 +212,15 @@ def mlp(sizes: list[int], activation: type[nn.Module] = nn.ReLU, last_activation
         if i < len(sizes) - 2 or last_activation:
             layers.append(activation())
     return nn.Sequential(*layers)
+
+
+@torch.no_grad()
+def orthogonal_init_(net: nn.Sequential, output_gain: float, hidden_gain: float = math.sqrt(2)) -> nn.Sequential:
+    """Stable-Baselines3's init of an MLP, in place: orthogonal weights with gain ``hidden_gain``
+    (sqrt 2) on the hidden layers and ``output_gain`` on the last Linear (SB3: 0.01 for the action
+    mean, 1 for the value), all biases 0. Returns ``net``."""
+    linears = [m for m in net if isinstance(m, nn.Linear)]
+    for i, layer in enumerate(linears):
+        nn.init.orthogonal_(layer.weight, gain=output_gain if i == len(linears) - 1 else hidden_gain)
+        nn.init.zeros_(layer.bias)
+    return net

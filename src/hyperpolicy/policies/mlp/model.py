@@ -1,4 +1,10 @@
-"""Single-robot and multi-robot MLP policies."""
+"""Single-robot and multi-robot MLP policies.
+
+The ``thesis`` preset is the thesis' MLP (ReLU, PyTorch's default init, fixed std 0.9, the thesis'
+PPO). The ``cpu`` preset of the single-robot MLP takes what learns fastest in a short run on one robot
+(measured by ``hyperpolicy bench ppo``; docs/design.md, "PPO sample efficiency"): tanh, Stable-Baselines3's
+orthogonal init, a learned log-std, constant learning rate and no value clipping.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +15,16 @@ import torch
 
 from hyperpolicy.keys import OBS_CONTEXT, OBS_HEIGHTMAP, OBS_LIMB_MASK, OBS_PROPRIO
 from hyperpolicy.nn.flops import mlp_flops
-from hyperpolicy.policies.base import ActorCritic, Batch, LimbNetwork, PolicyConfig, mlp
+from hyperpolicy.policies.base import (
+    ACTIVATIONS,
+    INITS,
+    ActorCritic,
+    Batch,
+    LimbNetwork,
+    PolicyConfig,
+    mlp,
+    orthogonal_init_,
+)
 
 
 @dataclass(frozen=True)
@@ -21,20 +36,36 @@ class MLPConfig(PolicyConfig):
     """Hidden widths (thesis: 3 x 256)."""
     use_context: bool = False
     """Concatenate each limb's context to its state (the multi-robot MLP)."""
+    activation: str = "relu"
+    """Hidden-layer activation: relu (thesis) | tanh (Stable-Baselines3's MlpPolicy)."""
+    init: str = "torch"
+    """Weight init: torch (PyTorch's default, thesis) | orthogonal (Stable-Baselines3: gain sqrt 2 on
+    hidden layers, 0.01 on the action-mean output, 1 on the value output, zero biases)."""
 
     @classmethod
     def presets(cls) -> dict[str, dict[str, Any]]:
-        return {"thesis": {"hidden": (256, 256, 256)}, "cpu": {"hidden": (256, 256, 256)}}
+        thesis = {"hidden": (256, 256, 256), "activation": "relu", "init": "torch", "learn_std": False,
+                  "init_std": 0.9}
+        cpu = {**thesis, "activation": "tanh", "init": "orthogonal", "learn_std": True}
+        return {"thesis": thesis, "cpu": cpu}
 
     @classmethod
-    def ppo_overrides(cls) -> dict[str, Any]:
-        return {"target_kl": None}  # KL early stopping belongs to MetaMorph*/ModuMorph (thesis ch. 6), not the MLPs
+    def ppo_overrides(cls, preset: str = "cpu") -> dict[str, Any]:
+        # KL early stopping belongs to MetaMorph*/ModuMorph (thesis ch. 6), not the MLPs
+        if preset == "thesis":
+            return {"target_kl": None}
+        return {"target_kl": None, "cosine": False, "value_clip": None}
 
     def __post_init__(self):
         super().__post_init__()
         if not self.hidden or min(self.hidden) <= 0:
             raise ValueError(f"{type(self).__name__}.hidden must list positive widths, got {self.hidden}")
         object.__setattr__(self, "hidden", tuple(self.hidden))
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"{type(self).__name__}.activation must be one of {sorted(ACTIVATIONS)}, "
+                             f"got {self.activation!r}")
+        if self.init not in INITS:
+            raise ValueError(f"{type(self).__name__}.init must be one of {list(INITS)}, got {self.init!r}")
 
 
 @dataclass(frozen=True)
@@ -43,14 +74,26 @@ class MultiRobotMLPConfig(MLPConfig):
 
     use_context: bool = True
 
+    @classmethod
+    def presets(cls) -> dict[str, dict[str, Any]]:
+        # the cpu preset's changes were measured on single robots only: both presets stay the thesis'
+        thesis = MLPConfig.presets()["thesis"]
+        return {"thesis": thesis, "cpu": dict(thesis)}
+
+    @classmethod
+    def ppo_overrides(cls, preset: str = "cpu") -> dict[str, Any]:
+        return MLPConfig.ppo_overrides("thesis")
+
 
 class MLPLimbNet(LimbNetwork):
-    def __init__(self, cfg: MLPConfig, out_dim: int):
+    def __init__(self, cfg: MLPConfig, out_dim: int, output_gain: float):
         super().__init__()
         self.cfg, self.out_dim = cfg, out_dim
         per_limb = cfg.state_dim + (cfg.context_dim if cfg.use_context else 0)
         self.sizes = [cfg.max_limbs * per_limb + cfg.heightmap_dim, *cfg.hidden, cfg.max_limbs * out_dim]
-        self.net = mlp(self.sizes)
+        self.net = mlp(self.sizes, ACTIVATIONS[cfg.activation])
+        if cfg.init == "orthogonal":
+            orthogonal_init_(self.net, output_gain)
 
     def analytic_flops(self) -> int:
         """The MLP over the flattened padded limbs (+ height map)."""
@@ -69,4 +112,5 @@ class MLPLimbNet(LimbNetwork):
 
 
 def build_mlp(cfg: MLPConfig) -> ActorCritic:
-    return ActorCritic(cfg, MLPLimbNet(cfg, cfg.max_joints), MLPLimbNet(cfg, 1))
+    # output gains of the orthogonal init (Stable-Baselines3): 0.01 on the action mean, 1 on the value
+    return ActorCritic(cfg, MLPLimbNet(cfg, cfg.max_joints, 0.01), MLPLimbNet(cfg, 1, 1.0))
