@@ -51,6 +51,8 @@ def register(sub) -> None:
     p.add_argument("--epochs", type=int, default=None,
                    help="PPO epochs of both sides (default: our mlp cpu preset's)")
     p.add_argument("--episodes", type=int, default=3, help="deterministic evaluation episodes per run")
+    p.add_argument("--episode-length", type=int, default=None,
+                   help="control steps per episode, training and evaluation (default: the flat task's)")
     p.add_argument("--policy-config", default="{}",
                    help="JSON: mlp policy fields on top of the cpu preset, our side only (for ablations)")
     p.add_argument("--ppo-config", default="{}",
@@ -102,7 +104,7 @@ def _key(settings: dict) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
 
 
-def ours_config(robot: str, seed: int, args, padding: dict):
+def ours_config(robot: str, seed: int, args, task_overrides: dict):
     """Our side's TrainConfig: the mlp's cpu preset (PPO preset + family traits) with the shared batch."""
     from hyperpolicy.policies import ppo_overrides
     from hyperpolicy.rl.config import PPO_PRESETS, PPOConfig, TrainConfig
@@ -112,16 +114,27 @@ def ours_config(robot: str, seed: int, args, padding: dict):
            "num_envs": NUM_ENVS, "rollout_steps": ROLLOUT_STEPS, "minibatch_size": MINIBATCH,
            **({"epochs": args.epochs} if args.epochs else {}), **args.ppo_overrides}
     return TrainConfig(policy="mlp", task="flat", robots=(robot,), seed=seed, preset="cpu",
-                       policy_overrides={"hidden": HIDDEN, **args.policy_overrides}, task_overrides=padding,
+                       policy_overrides={"hidden": HIDDEN, **args.policy_overrides}, task_overrides=task_overrides,
                        ppo=config_from_dict(PPOConfig, ppo, "bench ppo: our PPO config"))
 
 
-def run_ours(robot: str, seed: int, args, padding: dict, work: Path) -> dict[str, Any]:
+def check_ours(robot: str, args, task_overrides: dict) -> None:
+    """Build our side's configs once (TrainConfig, PPOConfig, MLPConfig) so bad overrides fail early."""
+    from hyperpolicy.policies import make_policy_config
+
+    cfg = ours_config(robot, 0, args, task_overrides)
+    try:
+        make_policy_config("mlp", cfg.preset, **cfg.policy_overrides)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"--policy-config: {e}") from e
+
+
+def run_ours(robot: str, seed: int, args, task_overrides: dict, work: Path) -> dict[str, Any]:
     from hyperpolicy.rl.evaluate import evaluate_policy, load_run
     from hyperpolicy.rl.ppo import train_or_resume
     from hyperpolicy.runs import RunDir
 
-    cfg = ours_config(robot, seed, args, padding)
+    cfg = ours_config(robot, seed, args, task_overrides)
     out = work / "runs" / f"{Path(robot).stem}_ours_{_key(cfg.to_dict())}_s{seed}"
     train_or_resume(cfg, out)
     rows = RunDir(out).read_metrics()
@@ -134,16 +147,16 @@ def run_ours(robot: str, seed: int, args, padding: dict, work: Path) -> dict[str
             "epochs": cfg.ppo.epochs, "ppo": cfg.ppo.__dict__, "policy_overrides": cfg.policy_overrides}
 
 
-def sb3_settings(robot: str, seed: int, args, epochs: int, padding: dict) -> dict[str, Any]:
+def sb3_settings(robot: str, seed: int, args, epochs: int, task_overrides: dict) -> dict[str, Any]:
     return {"robot": robot, "seed": seed, "steps": args.steps, "n_envs": NUM_ENVS, "n_steps": ROLLOUT_STEPS,
             "batch_size": MINIBATCH, "n_epochs": epochs, "learning_rate": SB3_LR, "clip_range": 0.2, "gamma": 0.99,
             "gae_lambda": 0.95, "ent_coef": 0.0, "vf_coef": 0.5, "max_grad_norm": 0.5, "net_arch": list(HIDDEN),
             "log_std_init": math.log(INIT_STD), "vec_normalize": {"norm_obs": True, "norm_reward": True,
                                                                  "clip_obs": 10.0, "clip_reward": 10.0},
-            "task_overrides": padding, "episodes": args.episodes}
+            "task_overrides": task_overrides, "episodes": args.episodes}
 
 
-def run_sb3(robot: str, seed: int, args, epochs: int, padding: dict, work: Path) -> dict[str, Any]:
+def run_sb3(robot: str, seed: int, args, epochs: int, task_overrides: dict, work: Path) -> dict[str, Any]:
     """Train SB3's PPO (or reuse its saved result) and evaluate it with our episode runner."""
     import torch
     from stable_baselines3 import PPO
@@ -154,7 +167,7 @@ def run_sb3(robot: str, seed: int, args, epochs: int, padding: dict, work: Path)
     from hyperpolicy.runs import run_episodes
     from hyperpolicy.utils.io import atomic_write_json
 
-    s = sb3_settings(robot, seed, args, epochs, padding)
+    s = sb3_settings(robot, seed, args, epochs, task_overrides)
     path = work / "sb3" / f"{Path(robot).stem}_sb3_{_key(s)}_s{seed}.json"
     if path.is_file():
         print(f"[bench] {path}: SB3 run already done, reusing it")
@@ -176,7 +189,7 @@ def run_sb3(robot: str, seed: int, args, epochs: int, padding: dict, work: Path)
             if self.returns:
                 self.points.append([self.num_timesteps, float(np.mean(self.returns[-100:]))])
 
-    venv = DummyVecEnv([lambda: make_flat_env(robot, **padding) for _ in range(NUM_ENVS)])
+    venv = DummyVecEnv([lambda: make_flat_env(robot, **task_overrides) for _ in range(NUM_ENVS)])
     venv.seed(seed)
     vn = s["vec_normalize"]
     venv = VecNormalize(VecMonitor(venv), gamma=s["gamma"], **vn)
@@ -191,7 +204,7 @@ def run_sb3(robot: str, seed: int, args, epochs: int, padding: dict, work: Path)
     model.learn(total_timesteps=args.steps, callback=curve)
     train_s = time.perf_counter() - t0
     venv.training = False
-    flat = make_flat_env(robot, **padding)
+    flat = make_flat_env(robot, **task_overrides)
 
     def act(obs, assign):
         x = obs["proprioceptive"].reshape(len(assign), -1)[:, flat.state_index]
@@ -201,7 +214,7 @@ def run_sb3(robot: str, seed: int, args, epochs: int, padding: dict, work: Path)
         return padded
 
     with torch.no_grad():
-        ev = run_episodes(act, [robot], "flat", padding, episodes=args.episodes)
+        ev = run_episodes(act, [robot], "flat", task_overrides, episodes=args.episodes)
     venv.close()
     ret = next(iter(ev["per_robot"].values()))
     result = {"settings": s, "return": ret["return"], "return_std": ret["return_std"], "length": ret["length"],
@@ -209,6 +222,12 @@ def run_sb3(robot: str, seed: int, args, epochs: int, padding: dict, work: Path)
               "curve": curve.points, "sb3_version": _version("stable_baselines3")}
     atomic_write_json(path, result)
     return result
+
+
+def _torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
 
 
 def _version(module: str) -> str:
@@ -228,6 +247,7 @@ def _json_option(text: str, flag: str) -> dict:
 
 def run(args) -> int:
     from hyperpolicy.cli import CLIError
+    from hyperpolicy.cli.options import check_output_file
     from hyperpolicy.envs.locomotion.flat import fitting_padding
     from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
 
@@ -240,6 +260,9 @@ def run(args) -> int:
     if args.seeds < 1 or args.steps < NUM_ENVS * ROLLOUT_STEPS or args.episodes < 1:
         raise CLIError(f"--seeds and --episodes must be >= 1 and --steps >= {NUM_ENVS * ROLLOUT_STEPS} "
                        "(one iteration of 16 envs x 128 steps)")
+    if args.episode_length is not None and args.episode_length < 1:
+        raise CLIError(f"--episode-length must be >= 1, got {args.episode_length}")
+    check_output_file(args.json, "--json")  # before the training, not after it
     args.policy_overrides = _json_option(args.policy_config, "--policy-config")
     args.ppo_overrides = _json_option(args.ppo_config, "--ppo-config")
     t_start = time.perf_counter()
@@ -248,12 +271,14 @@ def run(args) -> int:
     robots, notes = resolve_robots(args.robots, work)
     results: dict[str, Any] = {}
     for name, robot in robots.items():
-        padding = fitting_padding(robot)
-        ours_config(robot, 0, args, padding)  # bad --policy-config/--ppo-config fail before any training
-        results[name] = {"robot": robot, "task_overrides": padding, "seeds": {}}
+        task_overrides = fitting_padding(robot)  # the task overrides of both sides
+        if args.episode_length is not None:
+            task_overrides["episode_length"] = args.episode_length
+        check_ours(robot, args, task_overrides)  # a bad --policy-config/--ppo-config fails before any training
+        results[name] = {"robot": robot, "task_overrides": task_overrides, "seeds": {}}
         for seed in range(args.seeds):
-            ours = run_ours(robot, seed, args, padding, work)
-            sb3 = run_sb3(robot, seed, args, ours["epochs"], padding, work)
+            ours = run_ours(robot, seed, args, task_overrides, work)
+            sb3 = run_sb3(robot, seed, args, ours["epochs"], task_overrides, work)
             results[name]["seeds"][seed] = {"ours": ours, "sb3": sb3}
             print(f"[bench] {name} seed {seed}: return ours {ours['return']:.1f} / SB3 {sb3['return']:.1f}, "
                   f"steps/s ours {ours['steps_per_s']:.0f} / SB3 {sb3['steps_per_s']:.0f}")
@@ -268,7 +293,8 @@ def run(args) -> int:
                      "hidden": list(HIDDEN), "epochs": first["ours"]["epochs"],
                      "ours_ppo": first["ours"]["ppo"], "ours_policy_overrides": first["ours"]["policy_overrides"],
                      "sb3": {k: v for k, v in first["sb3"]["settings"].items() if k not in ("robot", "seed")},
-                     "sb3_version": first["sb3"]["sb3_version"]},
+                     "sb3_version": first["sb3"]["sb3_version"], "torch_threads": _torch_threads(),
+                     "omp_num_threads": os.environ.get("OMP_NUM_THREADS")},
         "notes": notes, "robots": results, "total_minutes": (time.perf_counter() - t_start) / 60,
     }
     atomic_write_json(args.json, payload)
@@ -347,7 +373,9 @@ def markdown(p: dict) -> str:
         f"behind `VecNormalize` (observations and rewards, clip 10), constant lr {s['sb3']['learning_rate']:g}, "
         f"learned log-std from log {INIT_STD}, tanh, orthogonal init, `DummyVecEnv` (one process). "
         f"Return: {s['episodes']} deterministic episodes per run, the same episode runner for both; "
-        "mean ± std over seeds. Steps/s: env steps over training time (setup and evaluation excluded). "
+        "mean ± std over seeds. Steps/s: env steps over training time (setup and evaluation excluded), "
+        f"{s['torch_threads']} torch thread(s) in the training process (OMP_NUM_THREADS="
+        f"{s['omp_num_threads'] or 'unset'}). "
         "Ratios: ours / SB3 of the seed means (targets: both >= 1.0).", "",
     ]
     lines += [f"Note: {n}." for n in p["notes"]] + ([""] if p["notes"] else [])
