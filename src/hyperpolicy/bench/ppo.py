@@ -115,7 +115,7 @@ def ours_config(robot: str, seed: int, args, task_overrides: dict):
            **({"epochs": args.epochs} if args.epochs else {}), **args.ppo_overrides}
     return TrainConfig(policy="mlp", task="flat", robots=(robot,), seed=seed, preset="cpu",
                        policy_overrides={"hidden": HIDDEN, **args.policy_overrides}, task_overrides=task_overrides,
-                       ppo=config_from_dict(PPOConfig, ppo, "bench ppo: our PPO config"))
+                       ppo=config_from_dict(PPOConfig, ppo, "--ppo-config (on top of the mlp cpu preset)"))
 
 
 def check_ours(robot: str, args, task_overrides: dict) -> None:
