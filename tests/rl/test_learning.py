@@ -28,7 +28,9 @@ def zero_action(obs, assign):
 
 def test_ppo_mlp_beats_the_zero_action_return_on_a_generated_robot(robot_files, tmp_path):
     robot = robot_files[0]
-    cfg = TrainConfig(policy="mlp", task="flat", robots=(robot,), seed=0, policy_overrides={"hidden": (64, 64)},
+    # the thesis preset (ReLU, PyTorch init, fixed std 0.9: the cpu preset when the margin was measured)
+    cfg = TrainConfig(policy="mlp", task="flat", robots=(robot,), seed=0, preset="thesis",
+                      policy_overrides={"hidden": (64, 64)},
                       task_overrides=TASK,
                       ppo=PPOConfig(total_steps=60 * 8 * 64, num_envs=8, rollout_steps=64, epochs=4,
                                     minibatch_size=128, lr=1e-3, warmup_iters=1, checkpoint_every=1000,
