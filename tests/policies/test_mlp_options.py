@@ -29,15 +29,15 @@ def test_the_thesis_preset_is_the_thesis_mlp():
     assert "log_std" not in dict(policy.named_parameters())
 
 
-def test_the_cpu_preset_is_tanh_orthogonal_with_a_learned_std():
+def test_the_cpu_preset_is_tanh_orthogonal_with_a_fixed_std():
     cfg = make_policy_config("mlp", "cpu", **DIMS)
-    assert (cfg.activation, cfg.init, cfg.learn_std, cfg.init_std) == ("tanh", "orthogonal", True, 0.9)
+    assert (cfg.activation, cfg.init, cfg.learn_std, cfg.init_std) == ("tanh", "orthogonal", False, 0.9)
     torch.manual_seed(0)
     policy = build_policy("mlp", cfg)
     assert any(isinstance(m, nn.Tanh) for m in policy.actor.modules())
     assert not any(isinstance(m, nn.ReLU) for m in policy.modules())
-    log_std = dict(policy.named_parameters())["log_std"]
-    torch.testing.assert_close(log_std.detach(), torch.full((6,), math.log(0.9)))
+    assert "log_std" not in dict(policy.named_parameters())
+    torch.testing.assert_close(policy.log_std, torch.full((6,), math.log(0.9)))
     # SB3's gains: sqrt 2 on hidden layers, 0.01 on the action mean, 1 on the value; zero biases
     for net, out_gain in ((policy.actor, 0.01), (policy.critic, 1.0)):
         layers = _linears(net)
@@ -61,8 +61,10 @@ def test_torch_init_differs_from_orthogonal():
     assert all(torch.count_nonzero(m.bias) > 0 for m in _linears(a.actor))  # PyTorch's default init draws biases
 
 
-def test_the_learned_log_std_gets_a_gradient():
-    policy = build_policy("mlp", make_policy_config("mlp", "cpu", **DIMS))
+def test_the_learned_log_std_starts_at_init_std_and_gets_a_gradient():
+    policy = build_policy("mlp", make_policy_config("mlp", "cpu", learn_std=True, init_std=0.5, **DIMS))
+    log_std = dict(policy.named_parameters())["log_std"]
+    torch.testing.assert_close(log_std.detach(), torch.full((6,), math.log(0.5)))
     obs = {OBS_PROPRIO: torch.randn(4, 3, 5), OBS_CONTEXT: torch.randn(4, 3, 4),
            OBS_LIMB_MASK: torch.ones(4, 3, dtype=torch.bool), OBS_ACTION_MASK: torch.ones(4, 6, dtype=torch.bool)}
     logp, entropy, _ = policy.evaluate(obs, torch.randn(4, 6))

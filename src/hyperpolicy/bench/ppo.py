@@ -130,21 +130,27 @@ def check_ours(robot: str, args, task_overrides: dict) -> None:
 
 
 def run_ours(robot: str, seed: int, args, task_overrides: dict, work: Path) -> dict[str, Any]:
+    from hyperpolicy.policies import make_policy_config
     from hyperpolicy.rl.evaluate import evaluate_policy, load_run
     from hyperpolicy.rl.ppo import train_or_resume
     from hyperpolicy.runs import RunDir
 
     cfg = ours_config(robot, seed, args, task_overrides)
-    out = work / "runs" / f"{Path(robot).stem}_ours_{_key(cfg.to_dict())}_s{seed}"
+    # the key holds the resolved policy config too: a changed preset must not reuse an older run
+    resolved = make_policy_config(cfg.policy, cfg.preset, **cfg.policy_overrides).to_dict()
+    out = work / "runs" / f"{Path(robot).stem}_ours_{_key({**cfg.to_dict(), 'policy_config': resolved})}_s{seed}"
     train_or_resume(cfg, out)
     rows = RunDir(out).read_metrics()
     train_s = sum(cfg.ppo.batch_size / r["steps_per_s"] for r in rows)  # iteration times (setup, eval, saves excluded)
-    ev = evaluate_policy(load_run(out), [robot], episodes=args.episodes, deterministic=True)
+    run = load_run(out)
+    ev = evaluate_policy(run, [robot], episodes=args.episodes, deterministic=True)
+    policy = {k: getattr(run.policy.config, k) for k in ("activation", "init", "learn_std", "init_std")}
     ret = next(iter(ev["per_robot"].values()))
     return {"run": str(out), "return": ret["return"], "return_std": ret["return_std"], "length": ret["length"],
             "steps": rows[-1]["global_step"], "train_s": train_s, "steps_per_s": rows[-1]["global_step"] / train_s,
             "curve": [[r["global_step"], r["mean_return"]] for r in rows if np.isfinite(r["mean_return"])],
-            "epochs": cfg.ppo.epochs, "ppo": cfg.ppo.__dict__, "policy_overrides": cfg.policy_overrides}
+            "epochs": cfg.ppo.epochs, "ppo": cfg.ppo.__dict__, "policy_overrides": cfg.policy_overrides,
+            "policy": policy}
 
 
 def sb3_settings(robot: str, seed: int, args, epochs: int, task_overrides: dict) -> dict[str, Any]:
@@ -292,6 +298,7 @@ def run(args) -> int:
                      "num_envs": NUM_ENVS, "rollout_steps": ROLLOUT_STEPS, "minibatch_size": MINIBATCH,
                      "hidden": list(HIDDEN), "epochs": first["ours"]["epochs"],
                      "ours_ppo": first["ours"]["ppo"], "ours_policy_overrides": first["ours"]["policy_overrides"],
+                     "ours_policy": first["ours"]["policy"],
                      "sb3": {k: v for k, v in first["sb3"]["settings"].items() if k not in ("robot", "seed")},
                      "sb3_version": first["sb3"]["sb3_version"], "torch_threads": _torch_threads(),
                      "omp_num_threads": os.environ.get("OMP_NUM_THREADS")},
@@ -359,6 +366,7 @@ def plot(payload: dict, out: Path) -> None:
 
 def markdown(p: dict) -> str:
     s = p["settings"]
+    pol = s["ours_policy"]
     ms = lambda v, d=0: f"{v[0]:,.{d}f} ± {v[1]:,.{d}f}"  # noqa: E731
     lines = [
         "# hyperpolicy PPO vs Stable-Baselines3 PPO (single robots, flat terrain)", "",
@@ -367,9 +375,11 @@ def markdown(p: dict) -> str:
         f"Each run: one robot, `flat` task, {s['steps_per_run']:,} env steps, {s['num_envs']} envs x "
         f"{s['rollout_steps']} steps per iteration, minibatch {s['minibatch_size']}, {s['epochs']} epochs, policy "
         f"and value MLPs {'x'.join(map(str, s['hidden']))}, clip 0.2, gamma 0.99, lambda 0.95. Ours: "
-        f"`hyperpolicy.rl.ppo.train` with the `mlp` policy's `cpu` preset (lr {s['ours_ppo']['lr']:g}, "
-        f"{'cosine decay' if s['ours_ppo']['cosine'] else 'constant'}, value clip {s['ours_ppo']['value_clip']}; "
-        f"policy overrides {json.dumps(s['ours_policy_overrides'])}). SB3 {s['sb3_version']}: `PPO(\"MlpPolicy\")` "
+        f"`hyperpolicy.rl.ppo.train` with the `mlp` policy's `cpu` preset ({pol['activation']}, {pol['init']} init, "
+        f"{'learned log-std from' if pol['learn_std'] else 'fixed std'} {pol['init_std']}, "
+        f"lr {s['ours_ppo']['lr']:g} {'with cosine decay' if s['ours_ppo']['cosine'] else 'constant'}, value clip "
+        f"{s['ours_ppo']['value_clip']}, running normalisation of observations and rewards, clip 10). "
+        f"SB3 {s['sb3_version']}: `PPO(\"MlpPolicy\")` "
         f"behind `VecNormalize` (observations and rewards, clip 10), constant lr {s['sb3']['learning_rate']:g}, "
         f"learned log-std from log {INIT_STD}, tanh, orthogonal init, `DummyVecEnv` (one process). "
         f"Return: {s['episodes']} deterministic episodes per run, the same episode runner for both; "

@@ -3,7 +3,8 @@
 The ``thesis`` preset is the thesis' MLP (ReLU, PyTorch's default init, fixed std 0.9, the thesis'
 PPO). The ``cpu`` preset of the single-robot MLP takes what learns fastest in a short run on one robot
 (measured by ``hyperpolicy bench ppo``; docs/design.md, "PPO sample efficiency"): tanh, Stable-Baselines3's
-orthogonal init, a learned log-std, constant learning rate and no value clipping.
+orthogonal init, constant learning rate and no value clipping; the std stays fixed at 0.9 (a learned
+log-std did worse there).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ class MLPConfig(PolicyConfig):
     def presets(cls) -> dict[str, dict[str, Any]]:
         thesis = {"hidden": (256, 256, 256), "activation": "relu", "init": "torch", "learn_std": False,
                   "init_std": 0.9}
-        cpu = {**thesis, "activation": "tanh", "init": "orthogonal", "learn_std": True}
+        cpu = {**thesis, "activation": "tanh", "init": "orthogonal"}
         return {"thesis": thesis, "cpu": cpu}
 
     @classmethod
