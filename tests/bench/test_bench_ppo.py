@@ -53,7 +53,14 @@ def test_a_second_run_reuses_both_sides(bench, capsys):
     out = capsys.readouterr().out
     assert "already trained" in out and "SB3 run already done, reusing it" in out
     again = json.loads((tmp / "out.json").read_text())
-    assert again["robots"] == payload["robots"]
+    for name, r in again["robots"].items():
+        assert r["summary"] == payload["robots"][name]["summary"]
+        for seed, sides in r["seeds"].items():
+            for side, res in sides.items():
+                first = payload["robots"][name]["seeds"][seed][side]
+                assert (first["reused"], res["reused"]) == (False, True)
+                assert {**res, "reused": False} == first
+    assert "2 of the 2 runs were finished by an earlier invocation" in (tmp / "docs" / "ppo_vs_sb3.md").read_text()
 
 
 def test_without_stable_baselines3_it_says_how_to_install_it(tmp_path, monkeypatch, capsys):

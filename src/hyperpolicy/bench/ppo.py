@@ -139,6 +139,7 @@ def run_ours(robot: str, seed: int, args, task_overrides: dict, work: Path) -> d
     # the key holds the resolved policy config too: a changed preset must not reuse an older run
     resolved = make_policy_config(cfg.policy, cfg.preset, **cfg.policy_overrides).to_dict()
     out = work / "runs" / f"{Path(robot).stem}_ours_{_key({**cfg.to_dict(), 'policy_config': resolved})}_s{seed}"
+    reused = RunDir(out).is_complete()
     train_or_resume(cfg, out)
     rows = RunDir(out).read_metrics()
     train_s = sum(cfg.ppo.batch_size / r["steps_per_s"] for r in rows)  # iteration times (setup, eval, saves excluded)
@@ -150,7 +151,7 @@ def run_ours(robot: str, seed: int, args, task_overrides: dict, work: Path) -> d
             "steps": rows[-1]["global_step"], "train_s": train_s, "steps_per_s": rows[-1]["global_step"] / train_s,
             "curve": [[r["global_step"], r["mean_return"]] for r in rows if np.isfinite(r["mean_return"])],
             "epochs": cfg.ppo.epochs, "ppo": cfg.ppo.__dict__, "policy_overrides": cfg.policy_overrides,
-            "policy": policy}
+            "policy": policy, "reused": reused}
 
 
 def sb3_settings(robot: str, seed: int, args, epochs: int, task_overrides: dict) -> dict[str, Any]:
@@ -177,7 +178,7 @@ def run_sb3(robot: str, seed: int, args, epochs: int, task_overrides: dict, work
     path = work / "sb3" / f"{Path(robot).stem}_sb3_{_key(s)}_s{seed}.json"
     if path.is_file():
         print(f"[bench] {path}: SB3 run already done, reusing it")
-        return json.loads(path.read_text())
+        return {**json.loads(path.read_text()), "reused": True}
 
     class Curve(BaseCallback):
         """Mean return of the last 100 finished episodes after every rollout (as our metrics.jsonl logs it)."""
@@ -227,7 +228,7 @@ def run_sb3(robot: str, seed: int, args, epochs: int, task_overrides: dict, work
               "steps": int(model.num_timesteps), "train_s": train_s, "steps_per_s": model.num_timesteps / train_s,
               "curve": curve.points, "sb3_version": _version("stable_baselines3")}
     atomic_write_json(path, result)
-    return result
+    return {**result, "reused": False}
 
 
 def _torch_threads() -> int:
@@ -388,6 +389,11 @@ def markdown(p: dict) -> str:
         f"{s['omp_num_threads'] or 'unset'}). "
         "Ratios: ours / SB3 of the seed means (targets: both >= 1.0).", "",
     ]
+    runs = [side for r in p["robots"].values() for seed in r["seeds"].values() for side in seed.values()]
+    reused = sum(bool(run.get("reused")) for run in runs)
+    if reused:
+        lines += [f"{reused} of the {len(runs)} runs were finished by an earlier invocation and reused (the total "
+                  "time above counts only this one); every run's own training time is in the JSON.", ""]
     lines += [f"Note: {n}." for n in p["notes"]] + ([""] if p["notes"] else [])
     lines += ["| robot | seeds | return, ours | return, SB3 | return ratio | steps/s, ours | steps/s, SB3 "
               "| steps/s ratio |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
