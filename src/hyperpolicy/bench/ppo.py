@@ -60,6 +60,8 @@ def register(sub) -> None:
     p.add_argument("--work", default="runs/bench_ppo", help="runs, SB3 results and robots (default %(default)s)")
     p.add_argument("--json", required=True, help="where to write the figures")
     p.add_argument("--docs", default=None, help="folder for ppo_vs_sb3.md + ppo_vs_sb3.png (default: none)")
+    p.add_argument("--note", action="append", default=[],
+                   help="a sentence about the conditions of the runs, printed in the report (repeatable)")
     p.set_defaults(func=run)
 
 
@@ -303,7 +305,7 @@ def run(args) -> int:
                      "sb3": {k: v for k, v in first["sb3"]["settings"].items() if k not in ("robot", "seed")},
                      "sb3_version": first["sb3"]["sb3_version"], "torch_threads": _torch_threads(),
                      "omp_num_threads": os.environ.get("OMP_NUM_THREADS")},
-        "notes": notes, "robots": results, "total_minutes": (time.perf_counter() - t_start) / 60,
+        "notes": notes + list(args.note), "robots": results, "total_minutes": (time.perf_counter() - t_start) / 60,
     }
     atomic_write_json(args.json, payload)
     written = [args.json]
@@ -331,7 +333,7 @@ def summarize(seeds: dict) -> dict[str, Any]:
 
 
 def command_line(args) -> str:
-    skip = ("func", "command", "bench", "policy_overrides", "ppo_overrides")
+    skip = ("func", "command", "bench", "policy_overrides", "ppo_overrides", "note")
     parts = []
     for k, v in vars(args).items():
         if k in skip or v is None or (k in ("policy_config", "ppo_config") and v == "{}"):
@@ -368,6 +370,8 @@ def plot(payload: dict, out: Path) -> None:
 def markdown(p: dict) -> str:
     s = p["settings"]
     pol = s["ours_policy"]
+    first = next(iter(p["robots"].values()))["seeds"]
+    first = first[next(iter(first))]
     ms = lambda v, d=0: f"{v[0]:,.{d}f} ± {v[1]:,.{d}f}"  # noqa: E731
     lines = [
         "# hyperpolicy PPO vs Stable-Baselines3 PPO (single robots, flat terrain)", "",
@@ -387,14 +391,16 @@ def markdown(p: dict) -> str:
         "mean ± std over seeds. Steps/s: env steps over training time (setup and evaluation excluded), "
         f"{s['torch_threads']} torch thread(s) in the training process (OMP_NUM_THREADS="
         f"{s['omp_num_threads'] or 'unset'}). "
-        "Ratios: ours / SB3 of the seed means (targets: both >= 1.0).", "",
+        "Ratios: ours / SB3 of the seed means (targets: both >= 1.0). Env steps actually run: ours "
+        f"{first['ours']['steps']:,} (whole iterations, rounded down), SB3 {first['sb3']['steps']:,} (whole rollouts, "
+        "rounded up).", "",
     ]
     runs = [side for r in p["robots"].values() for seed in r["seeds"].values() for side in seed.values()]
     reused = sum(bool(run.get("reused")) for run in runs)
     if reused:
         lines += [f"{reused} of the {len(runs)} runs were finished by an earlier invocation and reused (the total "
                   "time above counts only this one); every run's own training time is in the JSON.", ""]
-    lines += [f"Note: {n}." for n in p["notes"]] + ([""] if p["notes"] else [])
+    lines += [f"Note: {n.rstrip('.')}." for n in p["notes"]] + ([""] if p["notes"] else [])
     lines += ["| robot | seeds | return, ours | return, SB3 | return ratio | steps/s, ours | steps/s, SB3 "
               "| steps/s ratio |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for name, r in p["robots"].items():
