@@ -11,6 +11,7 @@ import torch
 from safetensors.torch import load_file
 
 from hyperpolicy.cli import main
+from hyperpolicy.policies import ppo_overrides
 from hyperpolicy.rl.config import PPOConfig, TrainConfig
 from hyperpolicy.rl.evaluate import evaluate_policy, load_run
 from hyperpolicy.rl.ppo import train
@@ -160,7 +161,8 @@ def test_learning_a_small_robot_on_flat_improves_its_return(robot_files, tmp_pat
     cfg = TrainConfig(policy="mlp", task="flat", robots=tuple(robot), seed=0, policy_overrides={"hidden": (64, 64)},
                       task_overrides={"episode_length": 200},
                       ppo=PPOConfig(total_steps=60 * 8 * 128, num_envs=8, rollout_steps=128, epochs=4,
-                                    minibatch_size=256, checkpoint_every=1, keep_checkpoints=100, num_workers=0))
+                                    minibatch_size=256, checkpoint_every=1, keep_checkpoints=100, num_workers=0,
+                                    **ppo_overrides("mlp")))  # the mlp cpu preset's PPO traits, as the CLI sets them
     run = train(cfg, tmp_path / "run", log=lambda s: None)
     first = evaluate_policy(load_run(run, checkpoint="iter_000001"), robot, episodes=4)["mean_return"]
     last = evaluate_policy(load_run(run), robot, episodes=4)["mean_return"]

@@ -255,23 +255,22 @@ def _json_option(text: str, flag: str) -> dict:
 
 
 def run(args) -> int:
-    from hyperpolicy.cli import CLIError
-    from hyperpolicy.cli.options import check_output_file
     from hyperpolicy.envs.locomotion.flat import fitting_padding
     from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
 
     try:
         import stable_baselines3  # noqa: F401
     except ImportError as e:
-        raise CLIError("bench ppo needs Stable-Baselines3, an optional extra: "
+        raise ValueError("bench ppo needs Stable-Baselines3, an optional extra: "
                        "pip install torch==2.13.0 -e \".[bench]\" (or: pip install torch==2.13.0 "
                        "'stable-baselines3>=2.3')") from e
     if args.seeds < 1 or args.steps < NUM_ENVS * ROLLOUT_STEPS or args.episodes < 1:
-        raise CLIError(f"--seeds and --episodes must be >= 1 and --steps >= {NUM_ENVS * ROLLOUT_STEPS} "
+        raise ValueError(f"--seeds and --episodes must be >= 1 and --steps >= {NUM_ENVS * ROLLOUT_STEPS} "
                        "(one iteration of 16 envs x 128 steps)")
     if args.episode_length is not None and args.episode_length < 1:
-        raise CLIError(f"--episode-length must be >= 1, got {args.episode_length}")
-    check_output_file(args.json, "--json")  # before the training, not after it
+        raise ValueError(f"--episode-length must be >= 1, got {args.episode_length}")
+    if Path(args.json).is_dir():  # refused before the training, not after it
+        raise ValueError(f"--json {args.json}: is a directory; expected a file name")
     args.policy_overrides = _json_option(args.policy_config, "--policy-config")
     args.ppo_overrides = _json_option(args.ppo_config, "--ppo-config")
     t_start = time.perf_counter()
