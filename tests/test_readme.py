@@ -80,6 +80,7 @@ COMMANDS = {
 
 # Commands only parsed (flags and values checked by the real parser), with the reason they do not run here.
 SKIP = {
+    "bench ppo": "trains 12 PPO runs (ours and SB3's) for ~45 min; tests/bench/test_bench_ppo.py runs it tiny",
     "bench modumorph": "trains its PPO runs for ~51 min; tiny runs of the benchmarks are the bench tests' job",
     "bench hyperdistill": "distils its students for ~1 h after bench modumorph; as above",
 }
