@@ -48,7 +48,7 @@ def test_two_fresh_runs_with_two_threads_are_bit_identical(runs):
 
 def test_one_and_two_threads_agree_to_float_rounding(runs):
     """1 and 2 threads split matmuls and reductions differently, so their float32 rounding differs, and Adam
-    carries it into the weights: measured 4.3e-6 at most after 2 iterations of the tanh/orthogonal cpu MLP,
-    whose 16 Adam steps at lr 3e-4 move weights by ~5e-3. The runs must still be the same run."""
+    carries it into the weights: measured 4.3e-6 at most after 2 iterations of the tanh/orthogonal cpu MLP.
+    The runs must still be the same run."""
     for k in runs["1"]:
         torch.testing.assert_close(runs["1"][k], runs["2a"][k], rtol=1e-4, atol=5e-5)
