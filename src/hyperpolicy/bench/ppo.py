@@ -244,18 +244,9 @@ def _version(module: str) -> str:
 
 
 # ---- the benchmark ----------------------------------------------------------------------------------
-def _json_option(text: str, flag: str) -> dict:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{flag}: not valid JSON ({e})") from e
-    if not isinstance(value, dict):
-        raise ValueError(f"{flag}: expected a JSON object, got {type(value).__name__}")
-    return value
-
-
 def run(args) -> int:
     from hyperpolicy.envs.locomotion.flat import fitting_padding
+    from hyperpolicy.utils.config import json_object
     from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
 
     try:
@@ -271,8 +262,8 @@ def run(args) -> int:
         raise ValueError(f"--episode-length must be >= 1, got {args.episode_length}")
     if Path(args.json).is_dir():  # refused before the training, not after it
         raise ValueError(f"--json {args.json}: is a directory; expected a file name")
-    args.policy_overrides = _json_option(args.policy_config, "--policy-config")
-    args.ppo_overrides = _json_option(args.ppo_config, "--ppo-config")
+    args.policy_overrides = json_object(args.policy_config, "--policy-config")
+    args.ppo_overrides = json_object(args.ppo_config, "--ppo-config")
     t_start = time.perf_counter()
     machine = start_machine_record()
     work = Path(args.work)

@@ -11,6 +11,7 @@ from hyperpolicy.cli import CLIError
 from hyperpolicy.cli.options import positive_int
 from hyperpolicy.morphology.design.robotset import robot_files
 from hyperpolicy.runs.layout import RunDir
+from hyperpolicy.utils.config import json_object
 
 DEFAULTS = {"task": "flat", "preset": "cpu", "seed": 0}
 """Values of the run-defining options when a new run does not give them (with --resume: the run's)."""
@@ -20,16 +21,11 @@ if TYPE_CHECKING:  # pragma: no cover
 
 
 def json_arg(text: str | None, what: str) -> dict:
-    """The JSON object given to option ``what`` ({} when not given)."""
-    if not text:
-        return {}
+    """The JSON object given to option ``what`` ({} when not given), as a command-line error."""
     try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise CLIError(f"{what}: not valid JSON ({e})") from e
-    if not isinstance(value, dict):
-        raise CLIError(f"{what}: expected a JSON object")
-    return value
+        return json_object(text, what)
+    except ValueError as e:
+        raise CLIError(str(e)) from e
 
 
 def register(sub) -> None:

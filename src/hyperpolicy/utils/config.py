@@ -20,6 +20,7 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import json
 import textwrap
 import types
 import typing
@@ -28,6 +29,19 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
+
+def json_object(text: str | None, what: str) -> dict[str, Any]:
+    """The JSON object given to option ``what`` ({} when ``text`` is empty); ``ValueError`` naming ``what``
+    when it is not valid JSON or not an object."""
+    if not text:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{what}: not valid JSON ({e})") from e
+    if not isinstance(value, dict):
+        raise ValueError(f"{what}: expected a JSON object, got {type(value).__name__}")
+    return value
 
 def _tuples(v: Any) -> Any:
     """JSON gives lists where the frozen configs hold tuples."""
