@@ -44,16 +44,27 @@ class MetaMorphConfig(PolicyConfig):
     resampled masks. False: roll out in eval mode (no dropout)."""
     heightmap_hidden: tuple[int, ...] = (64, 64)
     """Height-map encoder widths (used when heightmap_dim > 0)."""
+    actor_out_scale: float | None = None
+    """Scale the actor decoder's initial weights by this and zero its bias, so initial action means are
+    near 0 (Andrychowicz et al., 2021; Stable-Baselines3 uses 0.01). With the HN (ModuMorph) the
+    Bias-HyperInit biases of the generated decoder are scaled. None: PyTorch's default init (thesis)."""
 
     @classmethod
     def presets(cls) -> dict[str, dict[str, Any]]:
         return {"thesis": {"d_model": 128, "n_layers": 5, "n_heads": 2, "d_ff": 1024},
-                "cpu": {"d_model": 64, "n_layers": 3, "n_heads": 2, "d_ff": 256}}
+                "cpu": {"d_model": 64, "n_layers": 3, "n_heads": 2, "d_ff": 256, "actor_out_scale": 0.01}}
+
+    @classmethod
+    def ppo_overrides(cls, preset: str = "cpu") -> dict[str, Any]:
+        # cpu: constant LR and plain value MSE, as for the cpu MLP (docs/design.md, "PPO sample efficiency")
+        return {} if preset == "thesis" else {"cosine": False, "value_clip": None}
 
     def __post_init__(self):
         super().__post_init__()
         if self.d_model % self.n_heads:
             raise ValueError(f"{type(self).__name__}: d_model {self.d_model} not divisible by n_heads {self.n_heads}")
+        if self.actor_out_scale is not None and self.actor_out_scale < 0:
+            raise ValueError(f"{type(self).__name__}.actor_out_scale must be >= 0 or None, got {self.actor_out_scale}")
         if not 0 <= self.embed_dropout < 1:
             raise ValueError(f"{type(self).__name__}.embed_dropout must be in [0, 1), got {self.embed_dropout}")
         object.__setattr__(self, "heightmap_hidden", tuple(self.heightmap_hidden))
@@ -108,6 +119,17 @@ class TransformerLimbNet(LimbNetwork):
         self.encoder = TransformerEncoder(d, cfg.n_layers, cfg.n_heads, cfg.d_ff, 0.0, qk_dim=fa_hidden if fa else None)
         self.heightmap = (mlp([cfg.heightmap_dim, *cfg.heightmap_hidden], last_activation=True)
                           if cfg.heightmap_dim else None)
+
+    @torch.no_grad()
+    def scale_output_init_(self, scale: float) -> None:
+        """Multiply the decoder's initial weights by ``scale`` and zero its bias (the generated decoder's
+        Bias-HyperInit biases with the HN)."""
+        if self.hn:
+            self.hn_head.heads["decoder__weight"].bias.mul_(scale)
+            self.hn_head.heads["decoder__bias"].bias.zero_()
+        else:
+            self.decoder.weight.mul_(scale)
+            self.decoder.bias.zero_()
 
     def generate(self, obs: Batch, pad: torch.Tensor):
         """Per-robot quantities, computed once per unique robot in the batch: HN parameters
@@ -185,4 +207,7 @@ def transformer_analytic_flops(cfg: MetaMorphConfig, fa: bool = False, out_dim: 
 
 
 def build_metamorph(cfg: MetaMorphConfig) -> ActorCritic:
-    return ActorCritic(cfg, TransformerLimbNet(cfg, cfg.max_joints), TransformerLimbNet(cfg, 1))
+    actor = TransformerLimbNet(cfg, cfg.max_joints)
+    if cfg.actor_out_scale is not None:
+        actor.scale_output_init_(cfg.actor_out_scale)
+    return ActorCritic(cfg, actor, TransformerLimbNet(cfg, 1))

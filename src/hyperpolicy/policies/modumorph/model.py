@@ -44,7 +44,10 @@ def build_modumorph(cfg: ModuMorphConfig) -> ActorCritic:
         return TransformerLimbNet(cfg, out_dim, hn=cfg.hn, fa=cfg.fa, hn_hidden=cfg.hn_hidden, fa_hidden=cfg.fa_hidden,
                                   hn_context_norm=cfg.hn_context_norm)
 
-    return ActorCritic(cfg, net(cfg.max_joints), net(1))
+    actor = net(cfg.max_joints)
+    if cfg.actor_out_scale is not None:
+        actor.scale_output_init_(cfg.actor_out_scale)
+    return ActorCritic(cfg, actor, net(1))
 
 
 @torch.no_grad()
