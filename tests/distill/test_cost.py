@@ -15,6 +15,7 @@ from hyperpolicy.distill.train import load_student
 from hyperpolicy.keys import OBS_CONTEXT, OBS_PROPRIO
 from hyperpolicy.morphology.mjcf import from_mjcf
 from hyperpolicy.nn.flops import measured_flops
+from hyperpolicy.nn.transformer import padded_tokens
 from hyperpolicy.policies import build_policy, make_policy_config
 
 from .conftest import TINY_HD, TINY_TF
@@ -61,8 +62,10 @@ def assert_deployed_step(row: dict, policy, obs) -> None:
     generated = policy.actor.generation(obs)
     assert generated is not None
     assert torch.equal(_deployed_mean(policy, obs, generated), policy.action_mean(obs))
-    # the deployed step runs no generation: its FLOPs are the row's, measured directly (same basis as eager_us)
-    assert measured_flops(lambda: _deployed_mean(policy, obs, generated)) == row["flops_counter"]
+    # the deployed step runs no generation: its FLOPs are the row's, measured directly (same basis as eager_us;
+    # cost rows count every max_limbs token, padding included)
+    with padded_tokens():
+        assert measured_flops(lambda: _deployed_mean(policy, obs, generated)) == row["flops_counter"]
     assert row["eager_us_regen"] > 0 and row["generation_us"] > 0
     assert (row["onnx_us_regen"] is not None and row["onnx_note_regen"] == "") or \
         row["onnx_note_regen"].startswith("export failed")
@@ -122,7 +125,8 @@ def test_transformer_rows_match_the_counter_with_and_without_fixed_attention(obs
     assert row["params_per_step"] == numel(policy.actor, skip=fa_once) == numel(policy.actor) - (
         numel(policy.actor.fa_context) + 2 * (qk_dim * d + d) + 2 * qk_dim)
     assert row["generation_flops"] > 0
-    full = measured_flops(lambda: policy.action_mean(obs))  # generates again inside every call
+    with padded_tokens():
+        full = measured_flops(lambda: policy.action_mean(obs))  # generates again inside every call
     assert row["flops_counter"] + row["generation_flops"] == full
     assert row["flops_counter_regen"] == full  # the per-step-regeneration figure, shown apart
     assert_deployed_step(row, policy, obs)

@@ -489,7 +489,8 @@ def test_height_map_task_end_to_end(robots, tmp_path):
         o[OBS_HEIGHTMAP] = np.zeros_like(o[OBS_HEIGHTMAP])
         flat = teacher.policy.action_mean({k: torch.from_numpy(v) for k, v in teacher.normalize(o).items()})
     np.testing.assert_allclose(mean.numpy(), d.action_mean[rows], atol=1e-5)
-    assert not np.allclose(flat.numpy(), d.action_mean[rows], atol=1e-3)  # the map matters to the teacher
+    # the map matters to the teacher (relative to the action scale: the cpu actor starts near 0)
+    assert not np.allclose(flat.numpy(), d.action_mean[rows], atol=0.05 * np.abs(d.action_mean[rows]).max())
     run = distill(DistillConfig(data=str(data), epochs=1, batch_size=16, student_overrides=dict(TINY_HD)),
                   tmp_path / "s", log=lambda s: None)
     student = load_student(run)

@@ -11,6 +11,7 @@ from conftest import gym_asset
 from hyperpolicy.cli import main
 from hyperpolicy.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_LIMB_MASK, OBS_PROPRIO
 from hyperpolicy.nn.flops import count_params, measured_flops
+from hyperpolicy.nn.transformer import padded_tokens
 from hyperpolicy.policies import POLICIES, build_policy, make_policy_config, policy_cost
 from hyperpolicy.policies.hyperdistill.model import base_mlp_flops
 
@@ -37,7 +38,8 @@ def test_cost_is_stated_by_the_policy(name):
     cost = policy_cost(policy, obs)
     generates = name in ("modumorph", "hyperdistill")
     assert (cost["generation_flops"] > 0) == generates
-    assert cost["generation_flops"] == measured_flops(lambda: policy.actor.generation(obs))
+    with padded_tokens():  # costs count every max_limbs token, as the thesis does
+        assert cost["generation_flops"] == measured_flops(lambda: policy.actor.generation(obs))
     # per step: the whole actor call minus the generation it repeats every call, = the analytic count
     assert cost["step_flops"] == policy.actor.analytic_flops()
     assert cost["actor_params"] == count_params(policy.actor)

@@ -26,6 +26,7 @@ from hyperpolicy.envs.locomotion import LocomotionEnv
 from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.keys import OBS_ACTION_MASK, OBS_CONTEXT, OBS_PROPRIO
 from hyperpolicy.nn.flops import count_params, measured_flops
+from hyperpolicy.nn.transformer import padded_tokens
 from hyperpolicy.policies.hyperdistill import HyperDistillNet
 from hyperpolicy.policies.metamorph.model import transformer_analytic_flops
 from hyperpolicy.runtime import Specialist
@@ -99,6 +100,7 @@ def _deployed_mean(policy: torch.nn.Module, obs: dict[str, torch.Tensor], genera
 
 
 @torch.no_grad()
+@padded_tokens()  # Transformers over all max_limbs tokens: the thesis' FLOPs, and eager timed like ONNX
 def policy_row(name: str, policy: torch.nn.Module, actor: torch.nn.Module, obs: dict[str, torch.Tensor],
                analytic: int | None, generated=None, generate=None) -> dict[str, Any]:
     """Cost row of a torch policy's deployed step on a batch-1 obs dict: ``policy.action_mean(obs)``, or,

@@ -27,6 +27,7 @@ from hyperpolicy.keys import (
     OBS_PROPRIO,
 )
 from hyperpolicy.nn.flops import count_params, measured_flops
+from hyperpolicy.nn.transformer import padded_tokens
 from hyperpolicy.utils.config import config_from_dict
 
 Batch = dict[str, torch.Tensor]
@@ -186,11 +187,13 @@ def policy_cost(policy: nn.Module, obs: Batch) -> dict[str, int]:
     (``generation_flops``, once per robot; 0 when the actor generates nothing) and FLOPs per control
     step as deployed (``step_flops``: the actor's step reusing what it generated, ``forward(obs, generated)``)."""
     actor: LimbNetwork = policy.actor
-    generation = measured_flops(lambda: actor.generation(obs))
-    generated = actor.generation(obs)
-    step = (lambda: policy.action_mean(obs)) if generated is None else (lambda: actor(obs, generated))
+    with padded_tokens():  # Transformers over all max_limbs tokens, padding included, as the thesis counts
+        generation = measured_flops(lambda: actor.generation(obs))
+        generated = actor.generation(obs)
+        step = (lambda: policy.action_mean(obs)) if generated is None else (lambda: actor(obs, generated))
+        step_flops = measured_flops(step)
     return {"actor_params": count_params(actor), "step_params": actor.step_params(),
-            "step_flops": measured_flops(step), "generation_flops": generation}
+            "step_flops": step_flops, "generation_flops": generation}
 
 
 def token_inputs(obs: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:

@@ -158,6 +158,9 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
     log(f"{cfg.policy} ({n_params / 1e6:.2f}M params) on {cfg.task}, {env.pool_size} robots, {p.num_envs} envs, "
         f"{p.num_iterations} iterations x {p.batch_size} steps")
     T, N = p.rollout_steps, p.num_envs
+    # threads: acting on N envs is small ops, run on one thread so that the env workers keep the other cores;
+    # the update uses the torch thread count the caller set (docs/design.md, "Threads and workers")
+    update_threads = torch.get_num_threads()
     end_it = p.num_iterations if max_iterations is None else min(p.num_iterations, start_it + max_iterations)
     t_train = time.perf_counter()
 
@@ -168,6 +171,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             for group in optimizer.param_groups:
                 group["lr"] = lr
             # ------------------------------------------------------------------------ ROLLOUT
+            torch.set_num_threads(1)
             resample = bool(getattr(policy.config, "resample_dropout", False))
             policy.train(resample)  # reference behaviour: dropout on while acting (thesis A.3)
             buf: dict[str, list] = {"obs": [], "actions": [], "logp": [], "values": [], "rewards": [],
@@ -206,6 +210,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             with torch.no_grad():  # V(s_T) of the envs still running: the bootstrap of the last step
                 last_value = policy.value(to_torch(normalize_obs(obs, norm)))
             # --------------------------------------------------------------------------- UPDATE
+            torch.set_num_threads(update_threads)
             stack = {k: torch.stack(v) for k, v in buf.items() if k != "obs"}  # (T, N, ...)
             next_values = next_state_values(stack["values"], stack["final_values"], stack["dones"], last_value)
             adv, returns = compute_gae(stack["rewards"], stack["values"], next_values,
@@ -294,6 +299,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
                                  "numpy_rng": rng.bit_generator.state, "env": env.get_state()},
                                 keep=p.keep_checkpoints)
     finally:
+        torch.set_num_threads(update_threads)
         writer.close()
         env.close()
     return out
