@@ -127,7 +127,8 @@ def distill_config(args) -> DistillConfig:
 
 def distill_cmd(args) -> int:
     from hyperpolicy.distill.config import DistillConfig
-    from hyperpolicy.distill.train import dist_info, distill
+    from hyperpolicy.distill.train import distill
+    from hyperpolicy.utils.dist import is_main
 
     out = Path(args.out)
     if args.resume:
@@ -138,7 +139,7 @@ def distill_cmd(args) -> int:
     else:
         cfg = distill_config(args)
     distill(cfg, out, resume=args.resume)
-    if dist_info()[0] == 0:
+    if is_main():
         print(f"run written to {out}")
     return 0
 

@@ -119,22 +119,30 @@ def train_config(args) -> TrainConfig:
 def train_cmd(args) -> int:
     from hyperpolicy.rl.evaluate import load_train_config
     from hyperpolicy.rl.ppo import train
+    from hyperpolicy.utils.dist import barrier, init_distributed, is_main, shutdown_distributed
 
     out = Path(args.out)
-    if args.resume:
-        rd = RunDir(out)
-        if not rd.exists():
-            raise CLIError(f"--resume: {out} holds no run (no {rd.config_path.name})")
-        cfg, _ = load_train_config(rd)
-        total_steps = check_resume_flags(args, cfg, rd)
-        if total_steps is not None and total_steps != cfg.ppo.total_steps:
-            extend_budget(rd, cfg, total_steps)
-    else:
-        if args.checkpoint is not None:
-            raise CLIError("--checkpoint picks the checkpoint to continue from: it needs --resume")
-        cfg = train_config(args)
-    train(cfg, out, resume=args.resume, checkpoint=args.checkpoint)
-    print(f"run written to {out}")
+    started = init_distributed()  # under torchrun (rank 0 alone changes the run; the others wait for it)
+    try:
+        if args.resume:
+            rd = RunDir(out)
+            if not rd.exists():
+                raise CLIError(f"--resume: {out} holds no run (no {rd.config_path.name})")
+            cfg, _ = load_train_config(rd)
+            total_steps = check_resume_flags(args, cfg, rd)
+            barrier()
+            if total_steps is not None and total_steps != cfg.ppo.total_steps and is_main():
+                extend_budget(rd, cfg, total_steps)
+            barrier()
+        else:
+            if args.checkpoint is not None:
+                raise CLIError("--checkpoint picks the checkpoint to continue from: it needs --resume")
+            cfg = train_config(args)
+        train(cfg, out, resume=args.resume, checkpoint=args.checkpoint)
+    finally:
+        shutdown_distributed(started)
+    if is_main():
+        print(f"run written to {out}")
     return 0
 
 
@@ -206,15 +214,16 @@ def extend_budget(rd: RunDir, cfg: TrainConfig, total_steps: int) -> None:
     """Give the run a new ``total_steps`` (its only budget field) in ``RUN/config.json``; a budget below
     what the run has already trained is refused."""
     try:
-        dataclasses.replace(cfg.ppo, total_steps=total_steps)
+        extended = dataclasses.replace(cfg.ppo, total_steps=total_steps)
     except (TypeError, ValueError) as e:
         raise CLIError(f"--total-steps {total_steps}: {e}") from e
     state = rd.last_state() or {}
     done_steps = int(state.get("global_step", 0))
-    new_iters = max(1, total_steps // cfg.ppo.batch_size)
+    world = int(state.get("world_size", 1))  # a run trained under torchrun: its ranks share the budget
+    new_iters = extended.iterations(world)
     if new_iters < int(state.get("iteration", 0)):
         raise CLIError(f"--total-steps {total_steps}: the run has already trained {done_steps} steps "
-                       f"({state['iteration']} iterations of {cfg.ppo.batch_size}); give at least that many")
+                       f"({state['iteration']} iterations of {cfg.ppo.batch_size * world}); give at least that many")
     raw = rd.read_config()
     kind = raw.pop("kind", "ppo")
     raw["ppo"] = {**raw["ppo"], "total_steps": total_steps}

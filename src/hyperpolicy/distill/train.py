@@ -14,7 +14,6 @@ Shapes: N transitions, B batch, L limbs, S state width, C context width, A = L*J
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -52,26 +51,12 @@ from hyperpolicy.runs import (
 )
 from hyperpolicy.runs.checkpoint import optimizer_from_tensors
 from hyperpolicy.utils.config import config_from_dict
+from hyperpolicy.utils.dist import check_ranks_agree, dist_info, init_distributed, shutdown_distributed
 from hyperpolicy.utils.io import atomic_write_json
 
 KIND = "distill"
 REPORT_EVERY_S = 15.0
 DATA_MANIFEST = "data_manifest.json"
-
-
-def dist_info() -> tuple[int, int]:
-    """(rank, world size): from torch.distributed if initialised, else from torchrun's environment."""
-    if torch.distributed.is_available() and torch.distributed.is_initialized():
-        return torch.distributed.get_rank(), torch.distributed.get_world_size()
-    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
-
-
-def _init_distributed() -> bool:
-    if int(os.environ.get("WORLD_SIZE", 1)) <= 1 or torch.distributed.is_initialized():
-        return False
-    backend = "nccl" if torch.cuda.is_available() else "gloo"
-    torch.distributed.init_process_group(backend)
-    return True
 
 
 def _sample_budget(cfg: DistillConfig, n: int, world: int = 1) -> tuple[int, int, int]:
@@ -103,7 +88,7 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
 
     rd = RunDir(out)
     out = rd.path
-    started_dist = _init_distributed()
+    started_dist = init_distributed()
     rank, world = dist_info()
     try:
         # ------------------------------------------------------------------------------ SETUP
@@ -232,23 +217,10 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
         if writer is not None:
             writer.close()
         if world > 1:
-            _check_ranks_agree(student, out, rank, world)
+            check_ranks_agree(student.parameters(), out / "ddp_check.json")
     finally:
-        if started_dist:
-            torch.distributed.destroy_process_group()
+        shutdown_distributed(started_dist)
     return out
-
-
-def _check_ranks_agree(student: torch.nn.Module, out: Path, rank: int, world: int) -> None:
-    """DDP must keep every rank's parameters identical: gather a checksum per rank, record and check it."""
-    flat = torch.cat([p.detach().double().reshape(-1) for p in student.parameters()])
-    mine = torch.stack([flat.sum(), (flat * torch.arange(1, flat.numel() + 1, dtype=torch.float64)).sum()])
-    sums = [torch.zeros_like(mine) for _ in range(world)]
-    torch.distributed.all_gather(sums, mine)
-    if rank == 0:
-        atomic_write_json(out / "ddp_check.json", {"world_size": world, "checksums": [s.tolist() for s in sums]})
-    if any(not torch.equal(s, sums[0]) for s in sums):
-        raise RuntimeError(f"DDP ranks diverged: parameter checksums {[s.tolist() for s in sums]}")
 
 
 def _teacher_policy_config(manifest: dict) -> dict | None:

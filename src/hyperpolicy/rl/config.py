@@ -85,7 +85,11 @@ class PPOConfig:
 
     @property
     def num_iterations(self) -> int:
-        return max(1, self.total_steps // self.batch_size)
+        return self.iterations(1)
+
+    def iterations(self, world: int = 1) -> int:
+        """Iterations of the ``total_steps`` budget when ``world`` ranks each collect ``batch_size`` steps."""
+        return max(1, self.total_steps // (self.batch_size * world))
 
 
 def thesis_ppo(task: str) -> PPOConfig:

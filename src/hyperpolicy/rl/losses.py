@@ -64,5 +64,8 @@ def approx_kl(logp_old: torch.Tensor, logp: torch.Tensor) -> torch.Tensor:
     return (logp_old - logp).mean()
 
 
-def normalize_advantages(adv: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
-    return (adv - adv.mean()) / (adv.std() + eps)
+def normalize_advantages(adv: torch.Tensor, eps: float = 1e-8,
+                         mean_std: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    """(adv - mean) / (std + eps) with ``adv``'s own mean and std, or ``mean_std`` (e.g. over all ranks' data)."""
+    mean, std = (adv.mean(), adv.std()) if mean_std is None else mean_std
+    return (adv - mean) / (std + eps)

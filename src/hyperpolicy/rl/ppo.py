@@ -8,7 +8,12 @@
     # EVAL     every eval_every iterations: deterministic returns on the training robots (eval/)
     # SAVE     atomic checkpoint every few iterations and at the end
 
-Shapes: T rollout steps, N envs, L limbs, J joint slots, A = L*J actions, B minibatch.
+Under ``torchrun --nproc_per_node=W -m hyperpolicy train ...`` every rank steps its own N envs (env slots
+rN..rN+N-1 of the run's seed, action noise seeded with seed + 1000r) and the ranks stay one run: the
+normalisers see every rank's samples, advantages are normalised over all of them, gradients are averaged
+before clipping, KL stopping uses the ranks' mean KL, and rank 0 alone logs and writes (docs/design.md, DDP).
+
+Shapes: T rollout steps, N envs (of this rank), L limbs, J joint slots, A = L*J actions, B minibatch.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from hyperpolicy.keys import OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.morphology.features import ContextBounds
 from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.policies.base import ActorCritic
-from hyperpolicy.rl.config import TrainConfig
+from hyperpolicy.rl.config import PPOConfig, TrainConfig
 from hyperpolicy.rl.evaluate import KIND, evaluate_policy, load_train_config, ppo_run
 from hyperpolicy.rl.losses import (
     approx_kl,
@@ -40,13 +45,33 @@ from hyperpolicy.rl.losses import (
     policy_loss,
     value_loss,
 )
-from hyperpolicy.runs import RunDir, TrainingDivergedError, load_checkpoint, load_model_weights, save_checkpoint
+from hyperpolicy.runs import (
+    CheckpointError,
+    RunDir,
+    TrainingDivergedError,
+    load_checkpoint,
+    load_model_weights,
+    save_checkpoint,
+)
 from hyperpolicy.runs.checkpoint import optimizer_from_tensors
+from hyperpolicy.utils.dist import (
+    average_gradients,
+    barrier,
+    check_ranks_agree,
+    dist_info,
+    gather_objects,
+    gather_rows,
+    global_mean_std,
+    init_distributed,
+    mean_over_ranks,
+    shutdown_distributed,
+)
 from hyperpolicy.utils.tensors import to_torch
 
 
 class ReturnNormalizer:
-    """Scales rewards by the running std of the discounted return (reference: clip +-10)."""
+    """Scales rewards by the running std of the discounted return (reference: clip +-10); under torchrun the
+    statistics take every rank's returns."""
 
     def __init__(self, num_envs: int, gamma: float, clip: float = 10.0):
         self.stats = RunningNormalizer((1,), clip=clip)
@@ -55,7 +80,7 @@ class ReturnNormalizer:
 
     def __call__(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
         self.ret = self.ret * self.gamma + reward
-        self.stats.update(self.ret[:, None])
+        self.stats.update(gather_rows(self.ret[:, None]))
         self.ret[done] = 0.0
         return np.clip(reward / np.sqrt(self.stats.var[0] + 1e-8), -self.clip, self.clip)
 
@@ -82,13 +107,14 @@ def make_env(cfg: TrainConfig, bounds: ContextBounds, num_envs: int | None = Non
                                 context_bounds=bounds, **kw)
 
 
-def lr_at(it: int, cfg) -> float:
-    """Linear warm-up for ``warmup_iters`` then cosine decay to 0 over the remaining iterations."""
+def lr_at(it: int, cfg, world: int = 1) -> float:
+    """Linear warm-up for ``warmup_iters`` then cosine decay to 0 over the remaining iterations (of ``world``
+    ranks)."""
     if it < cfg.warmup_iters:
         return cfg.lr * (it + 1) / cfg.warmup_iters
     if not cfg.cosine:
         return cfg.lr
-    progress = (it - cfg.warmup_iters) / max(1, cfg.num_iterations - cfg.warmup_iters)
+    progress = (it - cfg.warmup_iters) / max(1, cfg.iterations(world) - cfg.warmup_iters)
     return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
 
 
@@ -101,6 +127,11 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
     rd = RunDir(out)
     out = rd.path
     p = cfg.ppo
+    started_dist = init_distributed()  # under torchrun; a single process is rank 0 of 1
+    rank, world = dist_info()
+    main = rank == 0  # rank 0 alone logs and writes the run
+    if not main:
+        log = _silent
     # ---------------------------------------------------------------------------------- SETUP
     if resume:
         saved, _ = load_train_config(rd)  # the architecture comes from the run, never from flags
@@ -108,13 +139,15 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             log(f"resume: using the config saved in {rd.config_path}")
         cfg, p = saved, saved.ppo
         ckpt = load_checkpoint(out, checkpoint, log=log)
+    elif rd.exists():
+        raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+    barrier()  # every rank has read the run before rank 0 changes it
+    if resume and main:
         set_aside = rd.set_aside_checkpoints_after(ckpt["path"].name)  # the next save writes their names again
         if set_aside:
             log(f"resume from {ckpt['path'].name}: set aside the newer checkpoint(s) {', '.join(set_aside)}")
         rd.truncate_metrics(ckpt["state"]["iteration"])  # rows the interrupted process logged after it
-    elif rd.exists():
-        raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-    torch.manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)  # the same initial policy on every rank
     bounds = ContextBounds.load(rd.context_bounds_path) if resume else fit_context_bounds(cfg)
     env = make_env(cfg, bounds)
     policy: ActorCritic = build_policy(cfg.policy, policy_config_for(cfg, env))
@@ -124,9 +157,10 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
     ep_len_ema = np.full(env.pool_size, np.nan)
     start_it, global_step = 0, 0
     recent_returns: list[float] = []  # the last 100 episode returns (mean_return), checkpointed
-    rng = np.random.default_rng(cfg.seed)
-    torch_gen = torch.Generator().manual_seed(cfg.seed)
-    obs, _ = env.reset(seed=cfg.seed)
+    seed = cfg.seed + 1000 * rank  # this rank's action noise and minibatch order (rank 0: the run's seed)
+    rng = np.random.default_rng(seed)
+    torch_gen = torch.Generator().manual_seed(seed)
+    obs, _ = env.reset(seed=cfg.seed, first_slot=rank * p.num_envs)
     if resume:
         load_model_weights(policy, ckpt["model"], str(ckpt["path"]))
         if ckpt["optimizer_groups"]:
@@ -137,34 +171,36 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
         start_it, global_step = st["iteration"], st["global_step"]
         obs_norm = RunningNormalizer.from_tensors(ckpt["extra"], "obs/", str(ckpt["path"])) or obs_norm
         ret_norm.stats = RunningNormalizer.from_tensors(ckpt["extra"], "ret/", str(ckpt["path"])) or ret_norm.stats
-        ret_norm.ret = ckpt["extra"]["ret_running"].numpy().astype(np.float64)
+        mine, mine_extra = _rank_entries(ckpt, rank, world)  # this rank's envs and generators
+        ret_norm.ret = mine_extra["ret_running"].numpy().astype(np.float64)
         ep_len_ema = ckpt["extra"]["ep_len_ema"].numpy().astype(np.float64)
         if "recent_returns" in ckpt["extra"]:  # absent in checkpoints written before it was saved
             recent_returns = ckpt["extra"]["recent_returns"].numpy().astype(np.float64).tolist()
-        rng.bit_generator.state = st["numpy_rng"]
-        torch_gen.set_state(ckpt["extra"]["torch_rng"])
-        env.set_state(st["env"])
+        rng.bit_generator.state = mine["numpy_rng"]
+        torch_gen.set_state(mine_extra["torch_rng"])
+        env.set_state(mine["env"])
         obs = env.current_observation()
         if not np.isnan(ep_len_ema).all() and p.balanced_sampling and start_it >= p.balance_warmup_iters:
             env.set_sampling_weights(_balanced_weights(ep_len_ema))
         log(f"resumed {out} at iteration {start_it} ({global_step} steps)")
-    else:
+    elif main:
         # the run keeps copies of its robots, named relative to it: it still resolves them after it moves
         rd.write_config(KIND, {**cfg.to_dict(), "robots": rd.store_robots(cfg.robots),
                                "policy_config": policy.config.to_dict()})
         bounds.save(rd.context_bounds_path)
-    writer = SummaryWriter(str(rd.tb_dir), purge_step=global_step if resume else None)
+    writer = SummaryWriter(str(rd.tb_dir), purge_step=global_step if resume else None) if main else _NoWriter()
     n_params = sum(x.numel() for x in policy.parameters())
-    log(f"{cfg.policy} ({n_params / 1e6:.2f}M params) on {cfg.task}, {env.pool_size} robots, {p.num_envs} envs, "
-        f"{p.num_iterations} iterations x {p.batch_size} steps")
+    n_iters = p.iterations(world)  # total_steps is the budget of all ranks together
+    log(f"{cfg.policy} ({n_params / 1e6:.2f}M params) on {cfg.task}, {env.pool_size} robots, {p.num_envs} envs"
+        f"{f' x {world} ranks' if world > 1 else ''}, {n_iters} iterations x {p.batch_size * world} steps")
     T, N = p.rollout_steps, p.num_envs
-    end_it = p.num_iterations if max_iterations is None else min(p.num_iterations, start_it + max_iterations)
+    end_it = n_iters if max_iterations is None else min(n_iters, start_it + max_iterations)
     t_train = time.perf_counter()
 
     try:
         for it in range(start_it, end_it):
             t0 = time.perf_counter()
-            lr = lr_at(it, p)
+            lr = lr_at(it, p, world)
             for group in optimizer.param_groups:
                 group["lr"] = lr
             # ------------------------------------------------------------------------ ROLLOUT
@@ -174,9 +210,9 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
                                     "final_values": [], "terminated": [], "dones": []}
             episodes = []
             norm = obs_norm if p.normalize_obs else None
-            for _ in range(T):
-                if p.normalize_obs:
-                    obs_norm.update(obs[OBS_PROPRIO], obs[OBS_STATE_MASK])
+            for t in range(T):
+                if p.normalize_obs:  # with every rank's observations: the ranks' normalisers stay identical
+                    obs_norm.update(gather_rows(obs[OBS_PROPRIO]), gather_rows(obs[OBS_STATE_MASK]))
                 o = to_torch(normalize_obs(obs, norm))
                 actions, logp, value = policy.act(o, generator=torch_gen)
                 obs, reward, terminated, truncated, info = env.step(actions.numpy())
@@ -199,9 +235,10 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
                 buf["terminated"].append(torch.as_tensor(terminated))
                 buf["dones"].append(torch.as_tensor(done))
                 for i in np.flatnonzero(done):
-                    episodes.append((int(info["episode_robot"][i]), float(info["episode_return"][i]),
+                    episodes.append((t, int(i), int(info["episode_robot"][i]), float(info["episode_return"][i]),
                                      int(info["episode_length"][i])))
-            global_step += T * N
+            episodes = _all_episodes(episodes, N)  # (robot, return, length) of every rank's envs
+            global_step += T * N * world
             rollout_time = time.perf_counter() - t0
             with torch.no_grad():  # V(s_T) of the envs still running: the bootstrap of the last step
                 last_value = policy.value(to_torch(normalize_obs(obs, norm)))
@@ -211,43 +248,12 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             adv, returns = compute_gae(stack["rewards"], stack["values"], next_values,
                                        stack["terminated"], stack["dones"], p.gamma, p.lam)
             flat_obs = {k: torch.stack([o[k] for o in buf["obs"]]).flatten(0, 1) for k in buf["obs"][0]}  # (T*N, ...)
+            adv = adv.flatten()
             flat = {"actions": stack["actions"].flatten(0, 1), "logp": stack["logp"].flatten(0, 1),
-                    "values": stack["values"].flatten(0, 1), "adv": normalize_advantages(adv.flatten()),
-                    "returns": returns.flatten()}
-            policy.train()
-            stats = {"pg": [], "vf": [], "kl": [], "clipfrac": [], "entropy": []}
-            stopped, n_updates = False, 0
-            for _epoch in range(p.epochs):
-                perm = torch.randperm(T * N, generator=torch_gen)
-                for start in range(0, T * N, p.minibatch_size):
-                    mb = perm[start:start + p.minibatch_size]
-                    mb_obs = {k: v[mb] for k, v in flat_obs.items()}
-                    logp, entropy, v = policy.evaluate(mb_obs, flat["actions"][mb])
-                    kl = approx_kl(flat["logp"][mb], logp)
-                    if p.target_kl is not None and kl.item() > p.target_kl:
-                        stopped = True  # KL early stopping: before applying this minibatch
-                        break
-                    pg, clipfrac = policy_loss(logp, flat["logp"][mb], flat["adv"][mb], p.clip)
-                    vf = value_loss(v, flat["values"][mb], flat["returns"][mb], p.value_clip)
-                    ent = entropy.mean()
-                    loss = pg + p.vf_coef * vf - p.ent_coef * ent
-                    if not torch.isfinite(loss):
-                        raise TrainingDivergedError(
-                            f"iteration {it}: non-finite loss (policy {pg.item()}, value {vf.item()}); "
-                            f"stopping, the last good checkpoint in {rd.checkpoints_dir} is kept")
-                    optimizer.zero_grad(set_to_none=True)
-                    loss.backward()
-                    grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), p.max_grad_norm)
-                    if not torch.isfinite(grad_norm):
-                        raise TrainingDivergedError(
-                            f"iteration {it}: non-finite gradient norm; stopping, the last good checkpoint "
-                            f"in {rd.checkpoints_dir} is kept")
-                    optimizer.step()
-                    n_updates += 1
-                    for k, val in (("pg", pg), ("vf", vf), ("kl", kl), ("clipfrac", clipfrac), ("entropy", ent)):
-                        stats[k].append(val.item())
-                if stopped:
-                    break
+                    "values": stack["values"].flatten(0, 1), "returns": returns.flatten(),
+                    "adv": normalize_advantages(adv, mean_std=global_mean_std(adv) if world > 1 else None)}
+            stats, stopped, n_updates = ppo_update(policy, optimizer, flat_obs, flat, p, torch_gen, it,
+                                                   rd.checkpoints_dir)
             # ------------------------------------------------------------------------------ LOG
             for robot, ret, length in episodes:
                 recent_returns.append(ret)
@@ -257,12 +263,12 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             dt = time.perf_counter() - t0
             mean = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
             mean_ret = float(np.mean(recent_returns)) if recent_returns else float("nan")
-            row = {"iteration": it + 1, "global_step": global_step, "steps_per_s": T * N / dt,
-                   "rollout_steps_per_s": T * N / rollout_time, "lr": lr, "kl": mean["kl"],
+            row = {"iteration": it + 1, "global_step": global_step, "steps_per_s": T * N * world / dt,
+                   "rollout_steps_per_s": T * N * world / rollout_time, "lr": lr, "kl": mean["kl"],
                    "clipfrac": mean["clipfrac"], "policy_loss": mean["pg"], "value_loss": mean["vf"],
                    "entropy": mean["entropy"], "episodes": len(episodes), "mean_return": mean_ret,
                    "kl_stopped": stopped, "updates": n_updates}
-            log(f"it {it + 1:4d}/{p.num_iterations} step {global_step:8d} | {row['steps_per_s']:6.0f} steps/s "
+            log(f"it {it + 1:4d}/{n_iters} step {global_step:8d} | {row['steps_per_s']:6.0f} steps/s "
                 f"| kl {mean['kl']:.4f} clip {mean['clipfrac']:.3f}{' (KL stop)' if stopped else ''} "
                 f"| return {mean_ret:8.1f} ({len(episodes)} eps) "
                 f"| ETA {_eta(t_train, it + 1 - start_it, end_it - it - 1)}")
@@ -274,7 +280,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
             if p.balanced_sampling and it + 1 >= p.balance_warmup_iters and not np.isnan(ep_len_ema).all():
                 env.set_sampling_weights(_balanced_weights(ep_len_ema))
             # ----------------------------------------------------------------------------- EVAL
-            if p.eval_every and (it + 1) % p.eval_every == 0:
+            if main and p.eval_every and (it + 1) % p.eval_every == 0:
                 policy.eval()  # the next rollout sets the mode again
                 current = ppo_run(cfg, policy, obs_norm if p.normalize_obs else None, bounds, out, it + 1)
                 ev = evaluate_policy(current, list(cfg.robots), episodes=1, deterministic=True)
@@ -282,21 +288,113 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
                 writer.add_scalar("eval/mean_length", ev["mean_length"], global_step)
                 row.update(eval_mean_return=ev["mean_return"], eval_mean_length=ev["mean_length"])
                 log(f"eval  it {it + 1}: mean return {ev['mean_return']:.1f}, length {ev['mean_length']:.0f}")
-            rd.append_metrics(row)
+            if main:
+                rd.append_metrics(row)
             # ----------------------------------------------------------------------------- SAVE
             if (it + 1) % p.checkpoint_every == 0 or it + 1 == end_it:
-                extra = {"ep_len_ema": ep_len_ema, "ret_running": ret_norm.ret, "torch_rng": torch_gen.get_state(),
+                # every rank's envs and generators (rank 0's under the single-process names): exact --resume
+                ranks = gather_objects(({"numpy_rng": rng.bit_generator.state, "env": env.get_state()},
+                                        {"ret_running": ret_norm.ret, "torch_rng": torch_gen.get_state()}))
+                extra = {"ep_len_ema": ep_len_ema, **ranks[0][1],
                          "recent_returns": np.asarray(recent_returns, np.float64)}
                 extra.update(obs_norm.to_tensors("obs/"))
                 extra.update(ret_norm.stats.to_tensors("ret/"))
-                save_checkpoint(out, f"iter_{it + 1:06d}", policy, optimizer, extra,
-                                {"iteration": it + 1, "global_step": global_step, "done": it + 1 == p.num_iterations,
-                                 "numpy_rng": rng.bit_generator.state, "env": env.get_state()},
-                                keep=p.keep_checkpoints)
+                state = {"iteration": it + 1, "global_step": global_step, "done": it + 1 == n_iters, **ranks[0][0]}
+                if world > 1:
+                    state.update(world_size=world, ranks={str(r): ranks[r][0] for r in range(1, world)})
+                    extra.update({f"rank{r}/{k}": v for r in range(1, world) for k, v in ranks[r][1].items()})
+                if main:
+                    save_checkpoint(out, f"iter_{it + 1:06d}", policy, optimizer, extra, state,
+                                    keep=p.keep_checkpoints)
+        # the ranks trained one policy: parameters and normalisers must be identical (recorded in ddp_check.json)
+        check_ranks_agree([*policy.parameters(), *map(torch.as_tensor, (obs_norm.mean, obs_norm.var, obs_norm.count,
+                                                   ret_norm.stats.mean, ret_norm.stats.var))],
+                          out / "ddp_check.json")
     finally:
         writer.close()
         env.close()
+        shutdown_distributed(started_dist)
     return out
+
+
+def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, flat_obs: dict[str, torch.Tensor],
+               flat: dict[str, torch.Tensor], p: PPOConfig, generator: torch.Generator, it: int,
+               checkpoints_dir: Path) -> tuple[dict[str, list[float]], bool, int]:
+    """``p.epochs`` passes of clipped PPO over this rank's batch in minibatches of ``p.minibatch_size``, with
+    KL early stopping. ``flat_obs``/``flat``: (T*N, ...) observations and actions, logp, values, adv
+    (normalised), returns. Under torchrun every rank runs it on its own batch: the gradients are averaged
+    before clipping, and KL stopping and the divergence check use the ranks' means, so every rank takes the
+    same steps: those of one process whose minibatches are the union of the ranks' minibatches.
+    Returns (per-minibatch pg, vf, kl, clipfrac, entropy: the ranks' means; KL-stopped; updates applied)."""
+    policy.train()
+    stats: dict[str, list[float]] = {"pg": [], "vf": [], "kl": [], "clipfrac": [], "entropy": []}
+    n = len(flat["adv"])
+    for _epoch in range(p.epochs):
+        perm = torch.randperm(n, generator=generator)
+        for start in range(0, n, p.minibatch_size):
+            mb = perm[start:start + p.minibatch_size]
+            mb_obs = {k: v[mb] for k, v in flat_obs.items()}
+            logp, entropy, v = policy.evaluate(mb_obs, flat["actions"][mb])
+            pg, clipfrac = policy_loss(logp, flat["logp"][mb], flat["adv"][mb], p.clip)
+            vf = value_loss(v, flat["values"][mb], flat["returns"][mb], p.value_clip)
+            ent = entropy.mean()
+            loss = pg + p.vf_coef * vf - p.ent_coef * ent
+            # the global minibatch's means: every rank decides KL stopping and divergence alike
+            kl, m_pg, m_vf, m_clip, m_ent, m_loss = mean_over_ranks(
+                approx_kl(flat["logp"][mb], logp), pg, vf, clipfrac, ent, loss)
+            if p.target_kl is not None and kl.item() > p.target_kl:
+                return stats, True, len(stats["kl"])  # KL early stopping: before applying this minibatch
+            if not torch.isfinite(m_loss):
+                raise TrainingDivergedError(
+                    f"iteration {it}: non-finite loss (policy {m_pg.item()}, value {m_vf.item()}); "
+                    f"stopping, the last good checkpoint in {checkpoints_dir} is kept")
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            average_gradients(policy.parameters())  # no-op in a single process
+            grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), p.max_grad_norm)
+            if not torch.isfinite(grad_norm):
+                raise TrainingDivergedError(
+                    f"iteration {it}: non-finite gradient norm; stopping, the last good checkpoint "
+                    f"in {checkpoints_dir} is kept")
+            optimizer.step()
+            for k, val in (("pg", m_pg), ("vf", m_vf), ("kl", kl), ("clipfrac", m_clip), ("entropy", m_ent)):
+                stats[k].append(val.item())
+    return stats, False, len(stats["kl"])
+
+
+class _NoWriter:
+    """The TensorBoard writer of ranks other than 0: writes nothing."""
+
+    def add_scalar(self, *args, **kwargs) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _silent(msg: str) -> None:
+    """The log of ranks other than 0."""
+
+
+def _all_episodes(episodes: list[tuple[int, int, int, float, int]], num_envs: int) -> list[tuple[int, float, int]]:
+    """Every rank's finished episodes (step, env, robot, return, length) as (robot, return, length), in the
+    order one process stepping all ranks' envs sees them: by step, then by env slot rank * num_envs + env."""
+    ranked = [(t, r * num_envs + i, *ep) for r, eps in enumerate(gather_objects(episodes)) for t, i, *ep in eps]
+    return [(robot, ret, length) for _, _, robot, ret, length in sorted(ranked, key=lambda e: e[:2])]
+
+
+def _rank_entries(ckpt: dict, rank: int, world: int) -> tuple[dict, dict]:
+    """(state, extra tensors) of ``rank`` in a checkpoint: its env state and numpy rng, its running returns and
+    torch generator. Rank 0's are the checkpoint's own entries (those of a single-process run)."""
+    saved = int(ckpt["state"].get("world_size", 1))
+    if saved != world:
+        raise CheckpointError(f"{ckpt['path']}: written by {saved} rank(s), resumed with {world}: resume it with "
+                              f"{'one process' if saved == 1 else f'torchrun --nproc_per_node={saved}'}")
+    if rank == 0:
+        return ckpt["state"], ckpt["extra"]
+    prefix = f"rank{rank}/"
+    return (ckpt["state"]["ranks"][str(rank)],
+            {k[len(prefix):]: v for k, v in ckpt["extra"].items() if k.startswith(prefix)})
 
 
 def train_or_resume(cfg: TrainConfig, out: str | Path, log: Callable[[str], None] = print) -> Path:

@@ -549,9 +549,12 @@ class BatchedLocomotionEnv:
     def _obs(self, prefix: str = "") -> dict[str, np.ndarray]:
         return {k: self._buf[prefix + k].copy() for k in self.obs_keys}
 
-    def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict]:
-        """Reset every env (drawing robots with the current weights). Returns (obs batch, info)."""
-        seeds = np.random.SeedSequence(seed).spawn(self.num_envs)
+    def reset(self, seed: int | None = None, first_slot: int = 0) -> tuple[dict[str, np.ndarray], dict]:
+        """Reset every env (drawing robots with the current weights). Returns (obs batch, info).
+
+        Env ``i`` gets the seed of slot ``first_slot + i`` of ``seed``: rank r of a data-parallel run with N
+        envs per rank passes ``r * N``, so its envs start as envs rN..rN+N-1 of one process with world*N envs."""
+        seeds = np.random.SeedSequence(seed).spawn(first_slot + self.num_envs)[first_slot:]
         if self.num_workers == 0:
             self._group.reset(seeds)
         else:
