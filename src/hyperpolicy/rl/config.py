@@ -17,9 +17,9 @@ class PPOConfig:
     Defaults are sized for the 2-core ``cpu`` preset."""
 
     total_steps: int = 200_000
-    """Environment steps (all envs together) to train for."""
+    """Environment steps (all envs together, of every rank under torchrun) to train for."""
     num_envs: int = 16
-    """Parallel environments in the batched env."""
+    """Parallel environments in the batched env (of each rank under torchrun)."""
     rollout_steps: int = 128
     """Steps per env per iteration (reference: 32 envs x 2560)."""
     epochs: int = 8
