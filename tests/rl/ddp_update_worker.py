@@ -2,7 +2,8 @@
 
 Reads PAYLOAD (torch.save of the initial policy, the PPO fields and every env's slice of one buffer), takes
 this rank's envs, normalises their advantages over all ranks and runs ``rl.ppo.ppo_update`` on them; writes
-its final weights and update statistics to OUT/rank<r>.pt.
+its final weights and update statistics to OUT/rank<r>.pt, and whether ``check_ranks_agree`` fails on a
+tensor that differs between the ranks.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from hyperpolicy.policies import build_policy, make_policy_config
 from hyperpolicy.rl.config import PPOConfig
 from hyperpolicy.rl.losses import normalize_advantages
 from hyperpolicy.rl.ppo import ppo_update
-from hyperpolicy.utils.dist import dist_info, global_mean_std, init_distributed, shutdown_distributed
+from hyperpolicy.utils.dist import check_ranks_agree, dist_info, global_mean_std, init_distributed, shutdown_distributed
 
 
 def main(payload: str, out: str) -> None:
@@ -37,8 +38,13 @@ def main(payload: str, out: str) -> None:
             "returns": mine(d["returns"]), "adv": normalize_advantages(adv, mean_std=global_mean_std(adv))}
     stats, stopped, n_updates = ppo_update(policy, optimizer, flat_obs, flat, p, torch.Generator().manual_seed(rank),
                                            0, out)
+    try:  # the agreement check must fail where the ranks differ
+        check_ranks_agree([torch.tensor([float(rank)])])
+        check_fails = False
+    except RuntimeError:
+        check_fails = True
     torch.save({"state_dict": policy.state_dict(), "stats": stats, "stopped": stopped, "updates": n_updates,
-                "world": world}, f"{out}/rank{rank}.pt")
+                "world": world, "check_fails": check_fails}, f"{out}/rank{rank}.pt")
     shutdown_distributed(started)
 
 

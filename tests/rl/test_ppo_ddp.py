@@ -136,7 +136,7 @@ def test_ddp_update_over_two_halves_equals_one_process_over_the_whole(robot_dir,
     proc = _torchrun(str(WORKER), str(payload), str(tmp_path))
     assert proc.returncode == 0, proc.stderr[-3000:]
     r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1))
-    assert r0["world"] == 2
+    assert r0["world"] == 2 and r0["check_fails"] and r1["check_fails"]
     for k in want:
         assert torch.equal(r0["state_dict"][k], r1["state_dict"][k]), f"ranks differ in {k}"
     init = torch.load(payload, weights_only=True)["state_dict"]
@@ -153,7 +153,7 @@ def _train_args(out: Path, robot_dir: Path, total_steps: int) -> list[str]:
             "--seed", "5", "--policy-config", '{"hidden": [32]}', "--task-config", '{"episode_length": 10}',
             "--num-envs", str(N), "--rollout-steps", str(T), "--epochs", "2", "--minibatch-size", str(T),
             "--total-steps", str(total_steps), "--num-workers", "0", "--cosine", "off", "--warmup-iters", "1",
-            "--checkpoint-every", "1"]
+            "--checkpoint-every", "1", "--eval-every", "2"]
 
 
 @pytest.fixture(scope="module")
@@ -171,6 +171,7 @@ def test_two_ranks_train_one_policy_and_rank_0_alone_writes(ddp_run):
     assert check["world_size"] == 2 and check["checksums"][0] == check["checksums"][1]
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     assert [r["global_step"] for r in rows] == [2 * N * T, 4 * N * T]  # both ranks' steps
+    assert "eval_mean_return" in rows[1] and "eval_mean_return" not in rows[0]  # rank 0 evaluates
     assert sum(r["episodes"] for r in rows) >= 2 * N  # each env of both ranks ends a 10-step episode in 16 steps
     lines = proc.stdout.splitlines()
     assert sum(line.startswith("it    1/2") for line in lines) == 1, proc.stdout  # rank 1 prints nothing
