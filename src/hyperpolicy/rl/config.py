@@ -17,9 +17,9 @@ class PPOConfig:
     Defaults are sized for the 2-core ``cpu`` preset."""
 
     total_steps: int = 200_000
-    """Environment steps (all envs together) to train for."""
+    """Environment steps (all envs together, of every rank under torchrun) to train for."""
     num_envs: int = 16
-    """Parallel environments in the batched env."""
+    """Parallel environments in the batched env (of each rank under torchrun)."""
     rollout_steps: int = 128
     """Steps per env per iteration (reference: 32 envs x 2560)."""
     epochs: int = 8
@@ -85,7 +85,11 @@ class PPOConfig:
 
     @property
     def num_iterations(self) -> int:
-        return max(1, self.total_steps // self.batch_size)
+        return self.iterations(1)
+
+    def iterations(self, world: int = 1) -> int:
+        """Iterations of the ``total_steps`` budget when ``world`` ranks each collect ``batch_size`` steps."""
+        return max(1, self.total_steps // (self.batch_size * world))
 
 
 def thesis_ppo(task: str) -> PPOConfig:
