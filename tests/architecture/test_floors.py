@@ -25,8 +25,8 @@ FLOORS = {
     "data": 3, "policies": 3,
     # 4: what every trained artefact shares
     "runs": 4,
-    # 5-6: trainers (distillation reads PPO teachers)
-    "rl": 5, "distill": 6,
+    # 5-6: trainers (distillation reads PPO teachers; the VLA policies sit beside it)
+    "rl": 5, "distill": 6, "vla": 6,
     # 7-9: reports and the command line
     "analysis": 7, "bench": 8, "cli": 9,
 }

@@ -1,0 +1,51 @@
+"""The VLA policies, one folder each (LeRobot's layout), behind a small registry.
+
+- ``hypervla/``: HyperVLA (hypernetwork -> per-episode specialist);
+- ``monolithic/``: the Octo-style monolithic VLA;
+- ``base/``: the base policy trained directly (no hypernetwork, no instruction);
+- ``common.py``: the shared config fields, encoders, normalisation, policy API and checkpoints.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from hyperpolicy.vla.encoders import TextEncoder
+from hyperpolicy.vla.policies.base import BaseConfig, BasePolicy
+from hyperpolicy.vla.policies.common import PRESET_NAMES, VLAConfig, VLAPolicy, read_pretrained
+from hyperpolicy.vla.policies.hypervla import HyperVLAConfig, HyperVLAPolicy
+from hyperpolicy.vla.policies.monolithic import MonolithicConfig, MonolithicPolicy
+
+POLICIES: dict[str, type[VLAPolicy]] = {p.name: p for p in (HyperVLAPolicy, MonolithicPolicy, BasePolicy)}
+"""Policy name -> class; each class names its config class (``config_class``)."""
+
+
+def policy_class(name: str) -> type[VLAPolicy]:
+    if name not in POLICIES:
+        raise ValueError(f"unknown VLA policy '{name}', expected one of {sorted(POLICIES)}")
+    return POLICIES[name]
+
+
+def make_config(name: str, preset: str = "cpu", **overrides: Any) -> VLAConfig:
+    """The config of policy ``name`` at ``preset`` (``PRESET_NAMES``) with ``overrides`` (unknown: error)."""
+    return policy_class(name).config_class.preset(preset, **overrides)
+
+
+def make_policy(name: str, preset: str = "cpu", *, text: TextEncoder | None = None, **overrides: Any) -> VLAPolicy:
+    """A new policy ``name`` at ``preset`` with config ``overrides``; ``text`` reuses a loaded text encoder
+    (and sets ``text_encoder`` to its name unless overridden)."""
+    if text is not None:
+        overrides.setdefault("text_encoder", text.name)
+    return policy_class(name)(make_config(name, preset, **overrides), text)
+
+
+def load_policy(directory: str | os.PathLike, text_encoder: TextEncoder | None = None) -> VLAPolicy:
+    """Whichever VLA policy ``save_pretrained`` wrote in ``directory`` (its type is in config.json)."""
+    kind, _, _, _ = read_pretrained(directory)
+    return policy_class(kind).from_pretrained(directory, text_encoder)
+
+
+__all__ = ["POLICIES", "PRESET_NAMES", "BaseConfig", "BasePolicy", "HyperVLAConfig", "HyperVLAPolicy",
+           "MonolithicConfig", "MonolithicPolicy", "VLAConfig", "VLAPolicy", "load_policy", "make_config",
+           "make_policy", "policy_class"]

@@ -1,0 +1,355 @@
+"""What the three VLA policies share: the config fields, the encoders, normalisation and LeRobot's API.
+
+Policy API (LeRobot's)::
+
+    loss, info = policy(batch)                 # forward: masked MSE on the normalised action chunk
+    chunk = policy.predict_action_chunk(batch) # (B, K, A) actions, unnormalised, no gradients
+    action = policy.select_action(batch)       # (B, A), from a queue of n_action_steps actions per chunk
+    policy.reset()                             # at every episode start
+    policy.save_pretrained(dir); Policy.from_pretrained(dir)   # config.json + model.safetensors
+
+Batch keys (:mod:`hyperpolicy.keys`)::
+
+    observation.images.<cam>            (B, 3, H, W) float in [0, 1]   (config.image_key)
+    context.observation.images.<cam>    (B, 3, H, W) the episode's first frame (HyperVLA's HN)
+    observation.state                   (B, S) end-effector xyz + gripper
+    instruction                         list of B strings (falls back to ``task``)
+    action, action_is_pad               (B, K, A), (B, K) (training only)
+
+Normalisation: ``set_stats`` takes the dataset's statistics (``DemoDataset.stats``); states and actions
+are standardised inside the policy and the statistics are saved with its weights (identity until set).
+The frozen text encoder is not part of the weights: ``config.text_encoder`` names its folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from hyperpolicy import keys
+from hyperpolicy.runs.errors import CheckpointError
+from hyperpolicy.utils.config import config_from_dict
+from hyperpolicy.utils.io import atomic_path, atomic_write_json, sha256_file
+from hyperpolicy.vla.encoders import VISION_KINDS, ImageAugment, TextEncoder, build_vision
+
+Batch = dict[str, Any]
+CONFIG_FILE, WEIGHTS_FILE = "config.json", "model.safetensors"
+PRESET_NAMES = ("thesis", "cpu")
+"""Model-size presets every VLA policy answers (``VLAConfig.presets``): ``thesis`` is the thesis' size
+(Octo-Small's for the monolithic VLA), ``cpu`` fits a 2-core machine."""
+
+
+@dataclass(frozen=True)
+class VLAConfig:
+    """Fields every VLA policy has: data dimensions, encoders, augmentation. Subclasses add the model."""
+
+    state_dim: int = 4
+    """S: proprioceptive state width (Meta-World: end-effector xyz + gripper opening)."""
+    action_dim: int = 4
+    """A: action width (Meta-World: dx, dy, dz, gripper)."""
+    chunk_size: int = 4
+    """K: actions predicted per step (an action chunk)."""
+    n_action_steps: int = 1
+    """Actions of each predicted chunk that ``select_action`` executes before predicting again (<= K)."""
+    image_key: str = "observation.images.corner"
+    """Batch key of the camera image the policy sees."""
+    text_encoder: str = "minilm"
+    """Frozen text encoder: ``minilm`` (the packaged all-MiniLM-L6-v2) or a local transformers folder (e.g. T5)."""
+    max_text_tokens: int = 32
+    """Instructions are truncated to this many tokens."""
+    vision: str = "cnn"
+    """Vision encoder: ``cnn`` or ``vit`` (from scratch) or ``dinov2`` (from ``vision_dir``)."""
+    vision_dir: str | None = None
+    """Local folder of a transformers Dinov2Model (``vision: dinov2`` only)."""
+    image_size: int = 64
+    """Frames are resized to this side before the vision encoder (dinov2: a multiple of its patch size)."""
+    cnn_channels: tuple[int, ...] = (32, 64, 128, 128)
+    """CNN: output channels of each stride-2 conv; the last is the token width."""
+    vit_patch: int = 8
+    """ViT: patch side in pixels."""
+    vit_dim: int = 128
+    """ViT: token width."""
+    vit_layers: int = 4
+    """ViT: Transformer layers."""
+    vit_heads: int = 4
+    """ViT: attention heads."""
+    vit_mlp: int = 256
+    """ViT: MLP width."""
+    freeze_vision: bool = False
+    """Freeze the vision backbone (ablation; no gradients reach it)."""
+    vision_lr_scale: float = 0.1
+    """LR of the vision backbone relative to the rest (``param_groups``; the thesis fine-tunes DINOv2 at 0.1)."""
+    aug_shift: int = 4
+    """Training augmentation: random shift by up to this many pixels (0: off)."""
+    aug_crop_scale: float = 1.0
+    """Training augmentation: random resized crop of side >= this fraction (1: off)."""
+    aug_brightness: float = 0.1
+    """Training augmentation: brightness jitter factor range 1 +- this (0: off)."""
+    aug_contrast: float = 0.1
+    """Training augmentation: contrast jitter factor range 1 +- this (0: off)."""
+    aug_saturation: float = 0.1
+    """Training augmentation: saturation jitter factor range 1 +- this (0: off)."""
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        for f in ("state_dim", "action_dim", "chunk_size", "n_action_steps", "max_text_tokens", "image_size"):
+            if getattr(self, f) <= 0:
+                raise ValueError(f"{name}.{f} must be positive, got {getattr(self, f)}")
+        if self.n_action_steps > self.chunk_size:
+            raise ValueError(f"{name}.n_action_steps ({self.n_action_steps}) > chunk_size ({self.chunk_size})")
+        if self.vision not in VISION_KINDS:
+            raise ValueError(f"{name}.vision: '{self.vision}' not in {VISION_KINDS}")
+        if self.vision == "dinov2" and not self.vision_dir:
+            raise ValueError(f"{name}.vision_dir: vision 'dinov2' needs a local Dinov2Model folder")
+        if not keys.is_image_key(self.image_key):
+            raise ValueError(f"{name}.image_key: '{self.image_key}' is not an image key ({keys.OBS_IMAGES}.<camera>)")
+        if self.vision_lr_scale < 0:
+            raise ValueError(f"{name}.vision_lr_scale must be >= 0, got {self.vision_lr_scale}")
+
+    @classmethod
+    def presets(cls) -> dict[str, dict[str, Any]]:
+        """Preset name (``PRESET_NAMES``) -> config fields; subclasses set their model sizes."""
+        return {name: {} for name in PRESET_NAMES}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], what: str | None = None) -> VLAConfig:
+        return config_from_dict(cls, data, what)
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> VLAConfig:
+        """The config of preset ``name`` with ``overrides`` on top (unknown fields are errors)."""
+        presets = cls.presets()
+        if name not in presets:
+            raise ValueError(f"{cls.__name__}: unknown preset '{name}', expected one of {sorted(presets)}")
+        return cls.from_dict({**presets[name], **overrides})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def _batch_key(batch: Batch, key: str, what: str) -> Any:
+    if key not in batch:
+        raise KeyError(f"{what}: the batch has no '{key}' (keys: {sorted(batch)})")
+    return batch[key]
+
+
+def instructions_of(batch: Batch) -> list[str]:
+    """The batch's instructions (``instruction``, else the canonical ``task``) as a list of strings."""
+    value = batch.get(keys.INSTRUCTION, batch.get(keys.TASK))
+    if value is None:
+        raise KeyError(f"the batch has no '{keys.INSTRUCTION}' or '{keys.TASK}' (keys: {sorted(batch)})")
+    return [value] if isinstance(value, str) else list(value)
+
+
+class VLAPolicy(nn.Module):
+    """Base of the VLA policies: vision encoder, augmentation, normalisation, action queue, checkpoints.
+
+    Subclasses set ``name`` / ``config_class`` / ``uses_text`` and implement ``predict_normalized``.
+    """
+
+    name: ClassVar[str]
+    config_class: ClassVar[type[VLAConfig]]
+    uses_text: ClassVar[bool] = True
+
+    def __init__(self, config: VLAConfig, text_encoder: TextEncoder | None = None):
+        super().__init__()
+        if type(config) is not self.config_class:
+            raise TypeError(f"{type(self).__name__} needs a {self.config_class.__name__}, got {type(config).__name__}")
+        self.config = config
+        c = config
+        self.text: TextEncoder | None = None
+        if self.uses_text:
+            if text_encoder is not None and text_encoder.name != c.text_encoder:
+                raise ValueError(f"text encoder '{text_encoder.name}' given, but config.text_encoder is "
+                                 f"'{c.text_encoder}'")
+            self.text = text_encoder or TextEncoder(c.text_encoder, c.max_text_tokens)
+        self.vision = build_vision(c.vision, image_size=c.image_size, cnn_channels=c.cnn_channels,
+                                   vit_patch=c.vit_patch, vit_dim=c.vit_dim, vit_layers=c.vit_layers,
+                                   vit_heads=c.vit_heads, vit_mlp=c.vit_mlp, folder=c.vision_dir)
+        if c.freeze_vision:
+            self.vision.requires_grad_(False)
+        self.augment = ImageAugment(c.aug_shift, c.aug_crop_scale, c.aug_brightness, c.aug_contrast,
+                                    c.aug_saturation)
+        self.register_buffer("state_mean", torch.zeros(c.state_dim))
+        self.register_buffer("state_std", torch.ones(c.state_dim))
+        self.register_buffer("action_mean", torch.zeros(c.action_dim))
+        self.register_buffer("action_std", torch.ones(c.action_dim))
+        self._queue: deque[torch.Tensor] = deque()
+
+    # --- normalisation ----------------------------------------------------------------------------------
+
+    def set_stats(self, stats: dict[str, dict[str, torch.Tensor]], eps: float = 1e-3) -> None:
+        """Standardise states and actions with a dataset's statistics (``DemoDataset.stats``)."""
+        for key, mean, std, dim in ((keys.OBS_STATE, self.state_mean, self.state_std, self.config.state_dim),
+                                    (keys.ACTION, self.action_mean, self.action_std, self.config.action_dim)):
+            if key not in stats:
+                raise KeyError(f"set_stats: no statistics for '{key}' (have {sorted(stats)})")
+            m, s = torch.as_tensor(stats[key]["mean"]).float(), torch.as_tensor(stats[key]["std"]).float()
+            if m.shape != (dim,) or s.shape != (dim,):
+                raise ValueError(f"set_stats: '{key}' statistics have shape {tuple(m.shape)}, expected ({dim},)")
+            mean.copy_(m)
+            std.copy_(s.clamp_min(eps))
+
+    def normalize_state(self, state: torch.Tensor) -> torch.Tensor:
+        return (state - self.state_mean) / self.state_std
+
+    def unnormalize_action(self, action: torch.Tensor) -> torch.Tensor:
+        return action * self.action_std + self.action_mean
+
+    # --- batch access -----------------------------------------------------------------------------------
+
+    def images(self, batch: Batch, key: str | None = None) -> torch.Tensor:
+        """The batch's frames under ``key`` (default: ``config.image_key``), augmented in training."""
+        key = key or self.config.image_key
+        x = _batch_key(batch, key, type(self).__name__)
+        if not torch.is_tensor(x) or x.dim() != 4:
+            raise ValueError(f"{type(self).__name__}: '{key}' must be a (B, 3, H, W) tensor in [0, 1], got "
+                             f"{tuple(x.shape) if torch.is_tensor(x) else type(x).__name__}")
+        return self.augment(x.float())
+
+    def state(self, batch: Batch) -> torch.Tensor:
+        s = _batch_key(batch, keys.OBS_STATE, type(self).__name__).float()
+        if s.dim() != 2 or s.shape[1] != self.config.state_dim:
+            raise ValueError(f"{type(self).__name__}: '{keys.OBS_STATE}' must be (B, {self.config.state_dim}), "
+                             f"got {tuple(s.shape)}")
+        return self.normalize_state(s)  # (B, S)
+
+    def text_tokens(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, T, D_text) frozen instruction tokens and their (B, T) padding mask."""
+        assert self.text is not None
+        return self.text.encode(instructions_of(batch), device=self.state_mean.device)
+
+    # --- the policy API ---------------------------------------------------------------------------------
+
+    def predict_normalized(self, batch: Batch) -> torch.Tensor:  # pragma: no cover - interface
+        """The normalised action chunk (B, K, A) for ``batch``."""
+        raise NotImplementedError
+
+    def forward(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """Behaviour-cloning loss: MSE between the predicted and the demonstrated normalised chunk, over
+        the steps that are not padding. Returns (loss, {"loss": ..., "mse_first": MSE of the first step})."""
+        c = self.config
+        target = _batch_key(batch, keys.ACTION, type(self).__name__).float()
+        if target.dim() != 3 or target.shape[1:] != (c.chunk_size, c.action_dim):
+            raise ValueError(f"{type(self).__name__}: '{keys.ACTION}' must be (B, {c.chunk_size}, {c.action_dim}), "
+                             f"got {tuple(target.shape)} (the dataset's chunk_size must equal the policy's)")
+        pad = batch.get(keys.ACTION_IS_PAD)
+        valid = torch.ones(target.shape[:2]) if pad is None else (~pad.bool()).float()  # (B, K)
+        valid = valid.to(target.device)
+        pred = self.predict_normalized(batch)  # (B, K, A)
+        target = (target - self.action_mean) / self.action_std
+        err = ((pred - target) ** 2).mean(-1)  # (B, K)
+        loss = (err * valid).sum() / valid.sum().clamp_min(1.0)
+        return loss, {"loss": float(loss.detach()), "mse_first": float(err[:, 0].detach().mean())}
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: Batch) -> torch.Tensor:
+        """(B, K, A) actions in the environment's units."""
+        return self.unnormalize_action(self.predict_normalized(batch))
+
+    @torch.no_grad()
+    def select_action(self, batch: Batch) -> torch.Tensor:
+        """(B, A): the next action; a new chunk is predicted every ``n_action_steps`` calls."""
+        if not self._queue:
+            chunk = self.predict_action_chunk(batch)  # (B, K, A)
+            self._queue.extend(chunk[:, : self.config.n_action_steps].unbind(1))
+        return self._queue.popleft()
+
+    def reset(self) -> None:
+        """Forget the episode: the action queue (and, for HyperVLA, the generated specialist)."""
+        self._queue.clear()
+
+    # --- optimisation -----------------------------------------------------------------------------------
+
+    def head_parameters(self) -> list[nn.Parameter]:
+        """Parameters that get the hypernetwork-head weight decay (HyperVLA: the HN's output heads)."""
+        return []
+
+    def param_groups(self, lr: float, weight_decay: float = 0.0, head_weight_decay: float = 0.05
+                     ) -> list[dict[str, Any]]:
+        """AdamW parameter groups: ``vision`` at ``lr * vision_lr_scale`` (absent when frozen), ``heads``
+        (HN output heads) with ``head_weight_decay``, and ``rest``. Each dict has a ``name``."""
+        vision = [p for p in self.vision.parameters() if p.requires_grad]
+        heads = [p for p in self.head_parameters() if p.requires_grad]
+        taken = {id(p) for p in vision + heads}
+        rest = [p for p in self.parameters() if p.requires_grad and id(p) not in taken]
+        groups = [{"name": "vision", "params": vision, "lr": lr * self.config.vision_lr_scale,
+                   "weight_decay": weight_decay},
+                  {"name": "heads", "params": heads, "lr": lr, "weight_decay": head_weight_decay},
+                  {"name": "rest", "params": rest, "lr": lr, "weight_decay": weight_decay}]
+        return [g for g in groups if g["params"]]
+
+    # --- checkpoints ------------------------------------------------------------------------------------
+
+    def save_pretrained(self, directory: str | os.PathLike) -> Path:
+        """Write ``config.json`` (policy type, config, sha256 of the weights) and ``model.safetensors``,
+        each atomically (temp file + rename); the weights go first, so an interrupted save never leaves a
+        config describing weights that are not there. Non-finite weights are refused."""
+        directory = Path(directory)
+        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        bad = [k for k, v in tensors.items() if v.is_floating_point() and not torch.isfinite(v).all()]
+        if bad:
+            raise ValueError(f"save_pretrained: refusing to save non-finite weights {bad[:5]}")
+        with atomic_path(directory / WEIGHTS_FILE) as tmp:
+            save_file(tensors, str(tmp))
+            digest = sha256_file(tmp)
+        atomic_write_json(directory / CONFIG_FILE, {"type": self.name, **self.config.to_dict(),
+                                                    "model_sha256": digest})
+        return directory
+
+    @classmethod
+    def from_pretrained(cls, directory: str | os.PathLike, text_encoder: TextEncoder | None = None) -> VLAPolicy:
+        """The policy saved in ``directory`` by ``save_pretrained``; ``CheckpointError`` naming the file when
+        it is missing, truncated, corrupt, of another policy type or does not fit the architecture."""
+        _, config, tensors, path = read_pretrained(directory, cls.name)
+        policy = cls(config_from_dict(cls.config_class, config, f"{Path(directory) / CONFIG_FILE}"), text_encoder)
+        missing, unexpected = policy.load_state_dict(tensors, strict=False)
+        if missing or unexpected:
+            raise CheckpointError(f"{path}: weights do not fit the {cls.name} config (missing {missing[:5]}, "
+                                  f"unexpected {unexpected[:5]})")
+        return policy.eval()
+
+
+def read_pretrained(directory: str | os.PathLike, expected_type: str | None = None
+                    ) -> tuple[str, dict[str, Any], dict[str, torch.Tensor], Path]:
+    """(policy type, config fields, weights, weights path) of a ``save_pretrained`` folder, checked: files present,
+    config valid JSON of the expected policy type, weights' sha256 as recorded."""
+    directory = Path(directory)
+    cfg_path, path = directory / CONFIG_FILE, directory / WEIGHTS_FILE
+    for p in (cfg_path, path):
+        if not p.is_file():
+            raise CheckpointError(f"{p}: missing (expected a folder written by save_pretrained)")
+    try:
+        config = json.loads(cfg_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{cfg_path}: not valid JSON ({e})") from None
+    if not isinstance(config, dict) or "type" not in config:
+        raise CheckpointError(f"{cfg_path}: no policy 'type'")
+    kind = config.pop("type")
+    if expected_type is not None and kind != expected_type:
+        raise CheckpointError(f"{cfg_path}: a '{kind}' policy, not '{expected_type}'")
+    digest = config.pop("model_sha256", None)
+    if digest is not None and sha256_file(path) != digest:
+        raise CheckpointError(f"{path}: sha256 does not match {cfg_path} (truncated or corrupt file)")
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as e:
+        raise CheckpointError(f"{path}: unreadable safetensors file ({e})") from None
+    return kind, config, tensors, path
+
+
+def std_normal_spec_fan_in(std: float) -> int:
+    """The ``fan_in`` that makes ``ParamSpec(..., "normal", fan_in)`` draw N(0, std^2)."""
+    return int(round(1.0 / std**2))
+
+
