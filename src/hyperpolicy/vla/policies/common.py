@@ -313,10 +313,14 @@ class VLAPolicy(nn.Module):
         it is missing, truncated, corrupt, of another policy type or does not fit the architecture."""
         _, config, tensors, path = read_pretrained(directory, cls.name)
         policy = cls(config_from_dict(cls.config_class, config, f"{Path(directory) / CONFIG_FILE}"), text_encoder)
-        missing, unexpected = policy.load_state_dict(tensors, strict=False)
-        if missing or unexpected:
-            raise CheckpointError(f"{path}: weights do not fit the {cls.name} config (missing {missing[:5]}, "
-                                  f"unexpected {unexpected[:5]})")
+        own = policy.state_dict()
+        missing, unexpected = sorted(set(own) - set(tensors)), sorted(set(tensors) - set(own))
+        wrong = [f"{k} {tuple(tensors[k].shape)} vs {tuple(v.shape)}" for k, v in own.items()
+                 if k in tensors and tensors[k].shape != v.shape]
+        if missing or unexpected or wrong:
+            raise CheckpointError(f"{path}: weights do not fit the {cls.name} config in {CONFIG_FILE} (missing "
+                                  f"{missing[:5]}, unexpected {unexpected[:5]}, shape saved vs built {wrong[:3]})")
+        policy.load_state_dict(tensors)
         return policy.eval()
 
 
