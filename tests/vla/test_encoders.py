@@ -6,7 +6,6 @@ import json
 
 import pytest
 import torch
-from conftest import make_tiny_dinov2, make_tiny_t5
 
 from hyperpolicy.vla.encoders import (
     ConvEncoder,
@@ -20,6 +19,8 @@ from hyperpolicy.vla.encoders import (
     resize,
 )
 from hyperpolicy.vla.errors import ModelFolderError
+
+from .tiny_models import make_tiny_dinov2, make_tiny_t5
 
 # ---- text -------------------------------------------------------------------------------------------
 

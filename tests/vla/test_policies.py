@@ -6,7 +6,6 @@ import json
 
 import pytest
 import torch
-from conftest import make_tiny_dinov2
 
 from hyperpolicy import keys
 from hyperpolicy.runs.errors import CheckpointError
@@ -15,13 +14,14 @@ from hyperpolicy.vla.policies import (
     BaseConfig,
     BasePolicy,
     HyperVLAConfig,
-    HyperVLAPolicy,
     MonolithicConfig,
     load_policy,
     make_config,
     make_policy,
 )
 from hyperpolicy.vla.policies.monolithic import block_attention_mask
+
+from .tiny_models import make_tiny_dinov2
 
 IMG = keys.image_key("corner")
 CTX = keys.context_key(IMG)
@@ -56,8 +56,10 @@ def make_batch(B=4, seed=0, instructions=None, K=4):
 
 def set_random_stats(policy, seed=1):
     g = torch.Generator().manual_seed(seed)
-    policy.set_stats({keys.OBS_STATE: {"mean": torch.randn(4, generator=g), "std": torch.rand(4, generator=g) + 0.5},
-                      keys.ACTION: {"mean": torch.randn(4, generator=g) * 0.1, "std": torch.rand(4, generator=g) + 0.5}})
+    policy.set_stats({
+        keys.OBS_STATE: {"mean": torch.randn(4, generator=g), "std": torch.rand(4, generator=g) + 0.5},
+        keys.ACTION: {"mean": torch.randn(4, generator=g) * 0.1, "std": torch.rand(4, generator=g) + 0.5},
+    })
 
 
 # ---- loss and gradients -------------------------------------------------------------------------------
@@ -388,16 +390,17 @@ def test_dinov2_backbone_policy(tiny_text, tmp_path):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_overfits_a_tiny_batch(name, tiny_text):
-    """8 frames of 2 tasks with their own target chunks: 150 Adam steps must cut the loss 10x."""
+    """8 frames of 2 tasks with their own target chunks: 100 Adam steps must cut the loss 10x (measured:
+    60-240x for the three policies; a policy whose gradients miss a part stays near the start)."""
     policy = tiny(name, tiny_text, **NO_AUG).train()
     batch = make_batch(B=8, seed=5, instructions=["press the button"] * 4 + ["open the door"] * 4)
-    opt = torch.optim.Adam(policy.param_groups(lr=3e-3), lr=3e-3)
+    opt = torch.optim.Adam(policy.param_groups(lr=2e-3), lr=2e-3)
     first = None
-    for _ in range(150):
-        loss, _ = policy(batch)
-        first = float(loss) if first is None else first
+    for _ in range(100):
+        loss, info = policy(batch)
+        first = info["loss"] if first is None else first
         opt.zero_grad()
         loss.backward()
         opt.step()
-    final = float(policy(batch)[0])
+    final = policy(batch)[1]["loss"]
     assert final < first / 10, f"{name}: loss {first:.3f} -> {final:.3f}"
