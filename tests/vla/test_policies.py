@@ -404,3 +404,36 @@ def test_overfits_a_tiny_batch(name, tiny_text):
         opt.step()
     final = policy(batch)[1]["loss"]
     assert final < first / 10, f"{name}: loss {first:.3f} -> {final:.3f}"
+
+
+# ---- with the data layer ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_demo_dataset_batch_trains_every_policy(name, tiny_text, tmp_path):
+    """A LeRobot v3 dataset batch (DemoDataset.get_batch, chunks, first frames, paraphrases) plugs straight in."""
+    import numpy as np
+
+    from hyperpolicy.data import DatasetWriter, Feature
+    from hyperpolicy.data.dataset import DemoDataset
+
+    feats = {IMG: Feature("image", (16, 16, 3), ["height", "width", "channels"]),
+             keys.OBS_STATE: Feature("float32", (4,), None), keys.ACTION: Feature("float32", (4,), None)}
+    writer = DatasetWriter.create(tmp_path / "demos", feats, fps=10, robot_type="test")
+    rng = np.random.default_rng(0)
+    for task, para in (("press the button", ["push the button down"]), ("open the door", ["open it"])):
+        n = 6
+        writer.add_episode({IMG: rng.integers(0, 255, (n, 16, 16, 3), dtype=np.uint8),
+                            keys.OBS_STATE: rng.normal(size=(n, 4)).astype(np.float32),
+                            keys.ACTION: rng.uniform(-1, 1, (n, 4)).astype(np.float32)}, task, para)
+    writer.flush()
+    ds = DemoDataset(tmp_path / "demos", chunk_size=4, paraphrase=True)
+    batch = ds.get_batch(list(range(len(ds))))
+    policy = tiny(name, tiny_text).train()
+    policy.set_stats(ds.stats)
+    assert torch.allclose(policy.action_std, ds.stats[keys.ACTION]["std"].clamp_min(1e-3))
+    loss, _ = policy(batch)
+    assert torch.isfinite(loss)
+    loss.backward()
+    chunk = policy.eval().predict_action_chunk(batch)
+    assert chunk.shape == (len(ds), 4, 4) and torch.isfinite(chunk).all()

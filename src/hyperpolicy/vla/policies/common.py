@@ -137,7 +137,8 @@ class VLAConfig:
         return dataclasses.asdict(self)
 
 
-def _batch_key(batch: Batch, key: str, what: str) -> Any:
+def batch_key(batch: Batch, key: str, what: str) -> Any:
+    """``batch[key]``; a KeyError naming the key and the batch's keys when it is missing."""
     if key not in batch:
         raise KeyError(f"{what}: the batch has no '{key}' (keys: {sorted(batch)})")
     return batch[key]
@@ -211,14 +212,14 @@ class VLAPolicy(nn.Module):
     def images(self, batch: Batch, key: str | None = None) -> torch.Tensor:
         """The batch's frames under ``key`` (default: ``config.image_key``), augmented in training."""
         key = key or self.config.image_key
-        x = _batch_key(batch, key, type(self).__name__)
+        x = batch_key(batch, key, type(self).__name__)
         if not torch.is_tensor(x) or x.dim() != 4:
             raise ValueError(f"{type(self).__name__}: '{key}' must be a (B, 3, H, W) tensor in [0, 1], got "
                              f"{tuple(x.shape) if torch.is_tensor(x) else type(x).__name__}")
         return self.augment(x.float())
 
     def state(self, batch: Batch) -> torch.Tensor:
-        s = _batch_key(batch, keys.OBS_STATE, type(self).__name__).float()
+        s = batch_key(batch, keys.OBS_STATE, type(self).__name__).float()
         if s.dim() != 2 or s.shape[1] != self.config.state_dim:
             raise ValueError(f"{type(self).__name__}: '{keys.OBS_STATE}' must be (B, {self.config.state_dim}), "
                              f"got {tuple(s.shape)}")
@@ -239,7 +240,7 @@ class VLAPolicy(nn.Module):
         """Behaviour-cloning loss: MSE between the predicted and the demonstrated normalised chunk, over
         the steps that are not padding. Returns (loss, {"loss": ..., "mse_first": MSE of the first step})."""
         c = self.config
-        target = _batch_key(batch, keys.ACTION, type(self).__name__).float()
+        target = batch_key(batch, keys.ACTION, type(self).__name__).float()
         if target.dim() != 3 or target.shape[1:] != (c.chunk_size, c.action_dim):
             raise ValueError(f"{type(self).__name__}: '{keys.ACTION}' must be (B, {c.chunk_size}, {c.action_dim}), "
                              f"got {tuple(target.shape)} (the dataset's chunk_size must equal the policy's)")

@@ -24,7 +24,7 @@ from hyperpolicy.nn import HyperHead
 from hyperpolicy.nn.transformer import TransformerEncoder
 from hyperpolicy.vla.encoders import TextEncoder, VisionEncoder
 from hyperpolicy.vla.policies.base.modeling import PolicyHeadNet, make_head_net
-from hyperpolicy.vla.policies.common import Batch, VLAPolicy, instructions_of
+from hyperpolicy.vla.policies.common import Batch, VLAPolicy, batch_key, instructions_of
 from hyperpolicy.vla.policies.hypervla.configuration import HyperVLAConfig
 
 
@@ -173,8 +173,9 @@ class HyperVLAPolicy(VLAPolicy):
             first = batch.get(keys.context_key(self.config.image_key), batch.get(self.config.image_key))
             self._specialist = self.generate(instructions_of(batch), first)
         if not self._queue:
-            images = batch[self.config.image_key]
-            chunk = self._specialist(images, batch[keys.OBS_STATE])  # (B, K, A)
+            images = self.images(batch)  # eval mode: no augmentation
+            state = batch_key(batch, keys.OBS_STATE, "HyperVLA.select_action")
+            chunk = self._specialist(images, state)  # (B, K, A)
             self._queue.extend(chunk[:, : self.config.n_action_steps].unbind(1))
         return self._queue.popleft()
 
