@@ -84,7 +84,7 @@ def test_hypervla_gradients_reach_the_hn_body_after_the_first_step(tiny_text):
     loss.backward()
     # Bias-HyperInit: head weights are 0, so the HN body gets exactly zero gradient at step 0 ...
     assert all(p.grad.abs().sum() == 0 for p in policy.hn.encoder.parameters())
-    assert policy.hn.head.heads["head__weight"].weight.grad.abs().sum() > 0
+    assert policy.hn.head.heads["head__0__weight"].weight.grad.abs().sum() > 0
     opt.step()
     opt.zero_grad()
     policy(make_batch())[0].backward()
@@ -181,7 +181,7 @@ def test_bias_hyperinit_generates_the_same_policy_for_every_task(tiny_text):
         assert torch.equal(v[0], v[1]) and torch.equal(v[0], v[2])
     other = tiny("hypervla", tiny_text, bias_hyperinit=False).eval()
     params = other.generated_params(batch[keys.INSTRUCTION], batch[CTX])
-    assert not torch.allclose(params["head.weight"][0], params["head.weight"][1])
+    assert not torch.allclose(params["head.0.weight"][0], params["head.0.weight"][1])
 
 
 def test_generated_head_at_init_equals_the_base_policy_with_the_same_weights(tiny_text):
@@ -222,9 +222,9 @@ def test_context_normalisation_flag_reaches_the_head(tiny_text):
     ctx = on.hn.embed(*on.text.encode(batch[keys.INSTRUCTION]), on.vision(batch[CTX])[1])
     p_on = on.generated_params(batch[keys.INSTRUCTION], batch[CTX].clone())
     p_off = off.generated_params(batch[keys.INSTRUCTION], batch[CTX].clone())
-    head = on.hn.head.heads["head__weight"]
-    torch.testing.assert_close(p_on["head.weight"].flatten(1), head(ctx / 16**0.5), atol=1e-6, rtol=1e-5)
-    torch.testing.assert_close(p_off["head.weight"].flatten(1), head(ctx), atol=1e-6, rtol=1e-5)
+    head = on.hn.head.heads["head__0__weight"]
+    torch.testing.assert_close(p_on["head.0.weight"].flatten(1), head(ctx / 16**0.5), atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(p_off["head.0.weight"].flatten(1), head(ctx), atol=1e-6, rtol=1e-5)
 
 
 # ---- the monolithic VLA and the base policy ----------------------------------------------------------------
@@ -349,8 +349,8 @@ def test_configs_presets_and_unknown_keys():
         make_config("octo")
     with pytest.raises(ValueError, match="n_action_steps"):
         make_config("base", n_action_steps=5)
-    with pytest.raises(ValueError, match="diffusion"):
-        make_config("monolithic", head="diffusion")
+    with pytest.raises(ValueError, match="head: 'flow'"):
+        make_config("monolithic", head="flow")
     with pytest.raises(ValueError, match="vision_dir"):
         make_config("base", vision="dinov2")
     assert make_config("base", cnn_channels=[8, 8]).cnn_channels == (8, 8)

@@ -41,6 +41,7 @@ from hyperpolicy.runs.errors import CheckpointError
 from hyperpolicy.utils.config import config_from_dict
 from hyperpolicy.utils.io import atomic_path, atomic_write_json, sha256_file
 from hyperpolicy.vla.encoders import VISION_KINDS, ImageAugment, TextEncoder, build_vision
+from hyperpolicy.vla.policies.heads import HEAD_KINDS, ActionHead
 
 Batch = dict[str, Any]
 CONFIG_FILE, WEIGHTS_FILE = "config.json", "model.safetensors"
@@ -99,6 +100,16 @@ class VLAConfig:
     """Training augmentation: contrast jitter factor range 1 +- this (0: off)."""
     aug_saturation: float = 0.1
     """Training augmentation: saturation jitter factor range 1 +- this (0: off)."""
+    head: str = "mse"
+    """Action head: ``mse`` (linear, MSE loss) or ``diffusion`` (DDPM noise-prediction MLP; the thesis' ablation)."""
+    diffusion_steps: int = 20
+    """Diffusion head: denoising steps (Octo: 20)."""
+    diffusion_hidden: int = 256
+    """Diffusion head: width of the two hidden layers of the noise-prediction MLP."""
+    diffusion_time_dim: int = 32
+    """Diffusion head: width of the sinusoidal step embedding."""
+    diffusion_clip: float = 5.0
+    """Diffusion head: predicted (normalised) chunks are clipped to +- this during sampling."""
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -113,6 +124,11 @@ class VLAConfig:
             raise ValueError(f"{name}.vision_dir: vision 'dinov2' needs a local Dinov2Model folder")
         if not keys.is_image_key(self.image_key):
             raise ValueError(f"{name}.image_key: '{self.image_key}' is not an image key ({keys.OBS_IMAGES}.<camera>)")
+        if self.head not in HEAD_KINDS:
+            raise ValueError(f"{name}.head: '{self.head}' not in {HEAD_KINDS}")
+        if min(self.diffusion_steps, self.diffusion_hidden, self.diffusion_time_dim) <= 0 or self.diffusion_clip <= 0:
+            raise ValueError(f"{name}: diffusion_steps, diffusion_hidden, diffusion_time_dim and diffusion_clip "
+                             f"must be positive")
         if self.vision_lr_scale < 0:
             raise ValueError(f"{name}.vision_lr_scale must be >= 0, got {self.vision_lr_scale}")
 
@@ -155,7 +171,8 @@ def instructions_of(batch: Batch) -> list[str]:
 class VLAPolicy(nn.Module):
     """Base of the VLA policies: vision encoder, augmentation, normalisation, action queue, checkpoints.
 
-    Subclasses set ``name`` / ``config_class`` / ``uses_text`` and implement ``predict_normalized``.
+    Subclasses set ``name`` / ``config_class`` / ``uses_text``, build ``self.action_head`` (``make_action_head``)
+    and implement ``embed``: the readout embedding and the action head's tensors for a batch.
     """
 
     name: ClassVar[str]
@@ -232,13 +249,25 @@ class VLAPolicy(nn.Module):
 
     # --- the policy API ---------------------------------------------------------------------------------
 
-    def predict_normalized(self, batch: Batch) -> torch.Tensor:  # pragma: no cover - interface
-        """The normalised action chunk (B, K, A) for ``batch``."""
+    def make_action_head(self, d: int) -> ActionHead:
+        """The config's action head (``head``) on a readout of width ``d``."""
+        c = self.config
+        return ActionHead(c.head, d, c.chunk_size, c.action_dim, diffusion_steps=c.diffusion_steps,
+                          diffusion_hidden=c.diffusion_hidden, diffusion_time_dim=c.diffusion_time_dim,
+                          diffusion_clip=c.diffusion_clip)
+
+    def embed(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # pragma: no cover - interface
+        """(readout (B, d), the action head's tensors: shared, or generated (B, *shape)) for ``batch``."""
         raise NotImplementedError
 
+    def predict_normalized(self, batch: Batch) -> torch.Tensor:
+        """The normalised action chunk (B, K, A) for ``batch`` (a DDPM sample with the diffusion head)."""
+        z, params = self.embed(batch)
+        return self.action_head.predict(z, params)
+
     def forward(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        """Behaviour-cloning loss: MSE between the predicted and the demonstrated normalised chunk, over
-        the steps that are not padding. Returns (loss, {"loss": ..., "mse_first": MSE of the first step})."""
+        """Behaviour-cloning loss over the chunk steps that are not padding, on normalised actions: the MSE of
+        the predicted chunk (``mse`` head) or the DDPM noise MSE (``diffusion``). Returns (loss, {"loss"})."""
         c = self.config
         target = batch_key(batch, keys.ACTION, type(self).__name__).float()
         if target.dim() != 3 or target.shape[1:] != (c.chunk_size, c.action_dim):
@@ -247,11 +276,9 @@ class VLAPolicy(nn.Module):
         pad = batch.get(keys.ACTION_IS_PAD)
         valid = torch.ones(target.shape[:2]) if pad is None else (~pad.bool()).float()  # (B, K)
         valid = valid.to(target.device)
-        pred = self.predict_normalized(batch)  # (B, K, A)
-        target = (target - self.action_mean) / self.action_std
-        err = ((pred - target) ** 2).mean(-1)  # (B, K)
-        loss = (err * valid).sum() / valid.sum().clamp_min(1.0)
-        return loss, {"loss": float(loss.detach()), "mse_first": float(err[:, 0].detach().mean())}
+        z, params = self.embed(batch)  # (B, d), head tensors
+        loss = self.action_head.loss(z, params, (target - self.action_mean) / self.action_std, valid)
+        return loss, {"loss": float(loss.detach())}
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: Batch) -> torch.Tensor:

@@ -4,7 +4,8 @@ small task-specific policy (the specialist) that runs alone at every step.
     HN:   [T instruction tokens (frozen text encoder) -> d_hn,  first-image class token -> d_hn,
            one learned context token] + type/position embeddings -> pre-LN Transformer
           -> context token (B, d_hn) -> HyperHead (1/sqrt(d_hn), Bias-HyperInit) -> {name: (B, *shape)}
-    base: PolicyHeadNet(image tokens, proprio, generated params) -> chunk (B, K, A)
+    base: PolicyHeadNet(image tokens, proprio, generated params) -> action token (B, d_head)
+          -> ActionHead(generated params) -> chunk (B, K, A)
 
 The vision backbone is shared: it gives the base policy its image tokens at every step and the HN the
 first frame's class token (detached unless ``hn_image_grad``). Training generates one parameter set per
@@ -23,8 +24,9 @@ from hyperpolicy import keys
 from hyperpolicy.nn import HyperHead
 from hyperpolicy.nn.transformer import TransformerEncoder
 from hyperpolicy.vla.encoders import TextEncoder, VisionEncoder
-from hyperpolicy.vla.policies.base.modeling import PolicyHeadNet, make_head_net
+from hyperpolicy.vla.policies.base.modeling import PolicyHeadNet, base_param_shapes, make_head_net
 from hyperpolicy.vla.policies.common import Batch, VLAPolicy, batch_key, instructions_of
+from hyperpolicy.vla.policies.heads import ActionHead
 from hyperpolicy.vla.policies.hypervla.configuration import HyperVLAConfig
 
 
@@ -71,10 +73,10 @@ class Specialist(nn.Module):
     parameter set per episode (U episodes, e.g. parallel envs). It holds references to the policy's vision
     encoder and normalisation statistics, not copies."""
 
-    def __init__(self, vision: VisionEncoder, head_net: PolicyHeadNet, params: dict[str, torch.Tensor],
-                 policy: VLAPolicy):
+    def __init__(self, vision: VisionEncoder, head_net: PolicyHeadNet, action_head: ActionHead,
+                 params: dict[str, torch.Tensor], policy: VLAPolicy):
         super().__init__()
-        self.vision, self.head_net = vision, head_net
+        self.vision, self.head_net, self.action_head = vision, head_net, action_head
         self.params = {k: v.detach() for k, v in params.items()}
         self._policy = [policy]  # normalisation only; a list keeps it out of this module's children
 
@@ -87,8 +89,8 @@ class Specialist(nn.Module):
     def forward(self, images: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         policy = self._policy[0]
         tokens, _ = self.vision(images.float())  # (U, N, D_v)
-        chunk = self.head_net(tokens, policy.normalize_state(state.float()), self.params)  # (U, K, A)
-        return policy.unnormalize_action(chunk)
+        z = self.head_net(tokens, policy.normalize_state(state.float()), self.params)  # (U, d)
+        return policy.unnormalize_action(self.action_head.predict(z, self.params))  # (U, K, A)
 
 
 class HyperVLAPolicy(VLAPolicy):
@@ -100,8 +102,10 @@ class HyperVLAPolicy(VLAPolicy):
     def __init__(self, config: HyperVLAConfig, text_encoder: TextEncoder | None = None):
         super().__init__(config, text_encoder)
         self.head_net = make_head_net(config, self.vision.dim, self.vision.num_tokens)
+        self.action_head = self.make_action_head(config.head_dim)
         assert self.text is not None
-        self.hn = HyperNetwork(config, self.text.dim, self.vision.dim, self.head_net.param_shapes)
+        self.hn = HyperNetwork(config, self.text.dim, self.vision.dim, base_param_shapes(self.head_net,
+                                                                                         self.action_head))
         self._specialist: Specialist | None = None
 
     def head_parameters(self) -> list[nn.Parameter]:
@@ -137,10 +141,10 @@ class HyperVLAPolicy(VLAPolicy):
             return None
         return self.images(batch, keys.context_key(self.config.image_key))
 
-    def predict_normalized(self, batch: Batch) -> torch.Tensor:
+    def embed(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         params = self.generated_params(instructions_of(batch), self.first_image(batch))  # {name: (B, *shape)}
         tokens, _ = self.vision(self.images(batch))  # (B, N, D_v)
-        return self.head_net(tokens, self.state(batch), params)  # (B, K, A)
+        return self.head_net(tokens, self.state(batch), params), params  # (B, d), generated tensors
 
     @torch.no_grad()
     def generate(self, instruction: str | Sequence[str], first_image: torch.Tensor | None = None) -> Specialist:
@@ -157,7 +161,7 @@ class HyperVLAPolicy(VLAPolicy):
             params = self.generated_params(instructions, first_image.float() if first_image is not None else None)
         finally:
             self.train(was_training)
-        return Specialist(self.vision, self.head_net, params, self)
+        return Specialist(self.vision, self.head_net, self.action_head, params, self)
 
     @property
     def specialist(self) -> Specialist | None:

@@ -11,7 +11,7 @@ from hyperpolicy.vla.policies.common import PRESET_NAMES, VLAConfig
 @dataclass(frozen=True)
 class MonolithicConfig(VLAConfig):
     """Octo-style: one Transformer over [instruction tokens, image tokens, proprio token, readout token]
-    at every control step; an MSE head on the readout. ``thesis`` preset: Octo-Small's sizes."""
+    at every control step; an MSE (or diffusion) head on the readout. ``thesis`` preset: Octo-Small's sizes."""
 
     d_model: int = 384
     """Transformer width (Octo-Small 384)."""
@@ -21,9 +21,6 @@ class MonolithicConfig(VLAConfig):
     """Attention heads (Octo-Small 6)."""
     mlp: int = 1536
     """MLP width (Octo-Small 1536)."""
-    head: str = "mse"
-    """Action head: ``mse`` (a linear layer on the readout token, trained with MSE). A diffusion head is
-    not implemented yet."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -32,9 +29,6 @@ class MonolithicConfig(VLAConfig):
                 raise ValueError(f"MonolithicConfig.{f} must be positive, got {getattr(self, f)}")
         if self.d_model % self.heads:
             raise ValueError(f"MonolithicConfig: d_model {self.d_model} not divisible by heads {self.heads}")
-        if self.head != "mse":
-            raise ValueError(f"MonolithicConfig.head: '{self.head}' is not available (only 'mse'; the diffusion "
-                             f"head is not implemented)")
 
     @classmethod
     def presets(cls) -> dict[str, dict[str, Any]]:

@@ -4,7 +4,7 @@ Octo-style, for one observation step: tokens [T instruction tokens, N image toke
 1 readout token], each group projected to ``d_model`` with learned positions, through a pre-LN
 Transformer with Octo's block attention (instruction tokens attend to instruction tokens only,
 observation tokens to instruction and observation tokens, the readout to everything, and nothing
-attends to the readout); a linear head on the readout predicts the action chunk (MSE). Everything runs
+attends to the readout); the action head on the readout predicts the chunk (linear + MSE, or diffusion). Everything runs
 at every step: that is the per-step cost HyperVLA is compared against.
 """
 
@@ -45,11 +45,10 @@ class MonolithicPolicy(VLAPolicy):
         self.obs_pos = nn.Parameter(torch.randn(1, self.vision.num_tokens + 1, d) * 0.02)
         self.readout = nn.Parameter(torch.randn(1, 1, d) * 0.02)
         self.transformer = TargetTransformer(d, c.layers, c.heads, c.mlp)
-        self.weights = DirectParams(self.transformer.param_shapes)
-        self.action_head = nn.Linear(d, c.chunk_size * c.action_dim)
+        self.action_head = self.make_action_head(d)
+        self.weights = DirectParams({**self.transformer.param_shapes, **self.action_head.param_shapes})
 
-    def predict_normalized(self, batch: Batch) -> torch.Tensor:
-        c = self.config
+    def embed(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         text, text_pad = self.text_tokens(batch)  # (B, T, D_t), (B, T)
         B, T, _ = text.shape
         tokens, _ = self.vision(self.images(batch))  # (B, N, D_v)
@@ -58,5 +57,6 @@ class MonolithicPolicy(VLAPolicy):
         x = torch.cat([self.text_proj(text) + self.text_pos[:, :T], obs, self.readout.expand(B, -1, -1)], 1)
         pad = torch.cat([text_pad, text_pad.new_zeros(B, N + 2)], 1)  # (B, T + N + 2)
         mask = block_attention_mask(T, N + 1).to(x.device)
-        x = self.transformer(x, self.weights.params(), key_padding_mask=pad, attn_mask=mask)  # (B, L, d)
-        return self.action_head(x[:, -1]).reshape(B, c.chunk_size, c.action_dim)  # (B, K, A)
+        params = self.weights.params()
+        x = self.transformer(x, params, key_padding_mask=pad, attn_mask=mask)  # (B, L, d)
+        return x[:, -1], params  # readout (B, d)
