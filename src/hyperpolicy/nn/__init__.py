@@ -5,6 +5,8 @@
 - :mod:`hyperpolicy.nn.functional`: target layers that run on generated parameters (``TargetMLP``,
   ``LimbLinear``, ``TargetTransformer``: hypnettorch's ``param_shapes`` + ``forward(x, params)``),
   ``DirectParams`` (the same tensors trained directly) and ``group_by_robot``.
+- :mod:`hyperpolicy.nn.diffusion`: DDPM maths (cosine schedule, forward process, ancestral sampling) for
+  diffusion action heads.
 - :mod:`hyperpolicy.nn.flops`: analytic parameter/FLOPs accounting (2·M·N per linear layer).
 
 Shape legend: B batch, T time, L limbs/tokens, J joint slots, D width, P generated parameters,
