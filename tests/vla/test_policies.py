@@ -213,6 +213,18 @@ def test_hn_without_first_image_ignores_it(tiny_text):
                               with_image.predict_action_chunk({**batch, CTX: torch.rand(4, 3, 32, 32)}))
 
 
+def test_hn_image_grad_lets_the_hn_train_the_backbone(tiny_text):
+    grads = {}
+    for flag in (False, True):
+        policy = tiny("hypervla", tiny_text, bias_hyperinit=False, hn_image_grad=flag, **NO_AUG).train()
+        policy(make_batch())[0].backward()
+        grads[flag] = torch.cat([p.grad.flatten() for p in policy.vision.parameters()])
+    assert not torch.allclose(grads[False], grads[True])  # the first image's path adds gradient
+    policy = tiny("hypervla", tiny_text, bias_hyperinit=False, **NO_AUG).eval()
+    cls = policy._first_image_cls(make_batch()[CTX])
+    assert not cls.requires_grad
+
+
 def test_context_normalisation_flag_reaches_the_head(tiny_text):
     on = tiny("hypervla", tiny_text, bias_hyperinit=False)
     off = tiny("hypervla", tiny_text, bias_hyperinit=False, normalize_context=False)

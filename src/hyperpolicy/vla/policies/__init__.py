@@ -13,7 +13,7 @@ from typing import Any
 
 from hyperpolicy.vla.encoders import TextEncoder
 from hyperpolicy.vla.policies.base import BaseConfig, BasePolicy
-from hyperpolicy.vla.policies.common import PRESET_NAMES, VLAConfig, VLAPolicy, read_pretrained
+from hyperpolicy.vla.policies.common import PRESET_NAMES, VLAConfig, VLAPolicy, read_pretrained_config
 from hyperpolicy.vla.policies.hypervla import HyperVLAConfig, HyperVLAPolicy
 from hyperpolicy.vla.policies.monolithic import MonolithicConfig, MonolithicPolicy
 
@@ -42,7 +42,7 @@ def make_policy(name: str, preset: str = "cpu", *, text: TextEncoder | None = No
 
 def load_policy(directory: str | os.PathLike, text_encoder: TextEncoder | None = None) -> VLAPolicy:
     """Whichever VLA policy ``save_pretrained`` wrote in ``directory`` (its type is in config.json)."""
-    kind, _, _, _ = read_pretrained(directory)
+    kind, _ = read_pretrained_config(directory)
     return policy_class(kind).from_pretrained(directory, text_encoder)
 
 

@@ -352,13 +352,12 @@ class VLAPolicy(nn.Module):
         return policy.eval()
 
 
-def read_pretrained(directory: str | os.PathLike, expected_type: str | None = None
-                    ) -> tuple[str, dict[str, Any], dict[str, torch.Tensor], Path]:
-    """(policy type, config fields, weights, weights path) of a ``save_pretrained`` folder, checked: files present,
-    config valid JSON of the expected policy type, weights' sha256 as recorded."""
+def read_pretrained_config(directory: str | os.PathLike) -> tuple[str, dict[str, Any]]:
+    """(policy type, the rest of config.json) of a ``save_pretrained`` folder; ``CheckpointError`` naming the
+    file when a file is missing or config.json is not a JSON object with a policy ``type``."""
     directory = Path(directory)
-    cfg_path, path = directory / CONFIG_FILE, directory / WEIGHTS_FILE
-    for p in (cfg_path, path):
+    cfg_path = directory / CONFIG_FILE
+    for p in (cfg_path, directory / WEIGHTS_FILE):
         if not p.is_file():
             raise CheckpointError(f"{p}: missing (expected a folder written by save_pretrained)")
     try:
@@ -367,7 +366,16 @@ def read_pretrained(directory: str | os.PathLike, expected_type: str | None = No
         raise CheckpointError(f"{cfg_path}: not valid JSON ({e})") from None
     if not isinstance(config, dict) or "type" not in config:
         raise CheckpointError(f"{cfg_path}: no policy 'type'")
-    kind = config.pop("type")
+    return config.pop("type"), config
+
+
+def read_pretrained(directory: str | os.PathLike, expected_type: str | None = None
+                    ) -> tuple[str, dict[str, Any], dict[str, torch.Tensor], Path]:
+    """(policy type, config fields, weights, weights path) of a ``save_pretrained`` folder, checked: files present,
+    config valid JSON of the expected policy type, weights' sha256 as recorded."""
+    directory = Path(directory)
+    cfg_path, path = directory / CONFIG_FILE, directory / WEIGHTS_FILE
+    kind, config = read_pretrained_config(directory)
     if expected_type is not None and kind != expected_type:
         raise CheckpointError(f"{cfg_path}: a '{kind}' policy, not '{expected_type}'")
     digest = config.pop("model_sha256", None)
