@@ -63,6 +63,7 @@ from hyperpolicy.utils.dist import (
     gather_rows,
     global_mean_std,
     init_distributed,
+    is_main,
     mean_over_ranks,
     shutdown_distributed,
 )
@@ -412,8 +413,10 @@ def train_or_resume(cfg: TrainConfig, out: str | Path, log: Callable[[str], None
         return out
     if rd.last_checkpoint() is not None:
         return train(cfg, out, resume=True, log=log)
-    if rd.exists():  # interrupted before its first checkpoint: start over
-        shutil.rmtree(out)
+    if rd.exists():  # interrupted before its first checkpoint: start over (rank 0 removes it, under torchrun)
+        if is_main():
+            shutil.rmtree(out)
+        barrier()
     return train(cfg, out, log=log)
 
 
