@@ -59,6 +59,10 @@ def register(sub) -> None:
     p.add_argument("--checkpoint", default=None, metavar="NAME",
                    help="with --resume: continue from RUN/checkpoints/NAME instead of the last one (newer "
                         "checkpoints are set aside)")
+    p.add_argument("--threads", type=positive_int, default=None,
+                   help="torch threads of the PPO update (default: $OMP_NUM_THREADS if set, else 1; the rollout "
+                        "always acts on one thread). More than 1 pays only on an otherwise idle machine: with "
+                        "another job on the cores it collapses (docs/design.md, 'Threads and workers')")
     p.add_argument("--policy-config", default=None, help="JSON object of policy config fields")
     p.add_argument("--task-config", default=None, help="JSON object of task config fields")
     p.add_argument("--ppo-config", default=None, help="JSON object of PPO config fields")
@@ -116,10 +120,22 @@ def train_config(args) -> TrainConfig:
                        ppo=config_from_dict(PPOConfig, ppo))
 
 
+def update_threads(args) -> int:
+    """Torch threads of the update: --threads, else $OMP_NUM_THREADS, else 1 (docs/design.md, "Threads and
+    workers")."""
+    import os
+
+    if args.threads is not None:
+        return args.threads
+    env = os.environ.get("OMP_NUM_THREADS", "")
+    return int(env) if env.isdigit() and int(env) > 0 else 1
+
+
 def train_cmd(args) -> int:
     from hyperpolicy.rl.evaluate import load_train_config
     from hyperpolicy.rl.ppo import train
     from hyperpolicy.utils.dist import barrier, init_distributed, is_main, shutdown_distributed
+    from hyperpolicy.utils.io import torch_threads
 
     out = Path(args.out)
     started = init_distributed()  # under torchrun (rank 0 alone changes the run; the others wait for it)
@@ -138,7 +154,8 @@ def train_cmd(args) -> int:
             if args.checkpoint is not None:
                 raise CLIError("--checkpoint picks the checkpoint to continue from: it needs --resume")
             cfg = train_config(args)
-        train(cfg, out, resume=args.resume, checkpoint=args.checkpoint)
+        with torch_threads(update_threads(args)):
+            train(cfg, out, resume=args.resume, checkpoint=args.checkpoint)
     finally:
         shutdown_distributed(started)
     if is_main():
