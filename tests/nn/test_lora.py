@@ -196,6 +196,32 @@ def test_merge_equals_unmerged_and_unmerge_restores_the_weight():
     torch.testing.assert_close(model(x), y, atol=1e-6, rtol=1e-6)
 
 
+def test_save_and_load_keep_adapters_and_the_merged_state(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    base = tiny()
+    x = torch.randn(2, 4, OBS)
+    model = copy.deepcopy(base)
+    inject_lora(model, MLP_PATTERN, rank=2)
+    randomize_adapters(model)
+    y = model(x)
+    for merged in (False, True):
+        if merged:
+            for m in lora_layers(model).values():
+                m.merge()
+        save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(tmp_path / f"{merged}.safetensors"))
+        fresh = copy.deepcopy(base)
+        inject_lora(fresh, MLP_PATTERN, rank=2)
+        fresh.load_state_dict(load_file(str(tmp_path / f"{merged}.safetensors")))
+        assert all(m.merged == merged for m in lora_layers(fresh).values())
+        assert torch.equal(fresh(x), model(x))
+        torch.testing.assert_close(fresh(x), y, atol=1e-6, rtol=1e-6)
+    for m in lora_layers(fresh).values():
+        m.unmerge()
+    for p, m in lora_layers(fresh).items():
+        torch.testing.assert_close(m.weight, base.get_submodule(p).weight, atol=1e-6, rtol=0)
+
+
 def test_merge_is_refused_while_per_sample_adapters_are_set():
     model = tiny()
     inject_lora(model, MLP_PATHS[:1], rank=2)

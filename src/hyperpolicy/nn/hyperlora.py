@@ -2,9 +2,9 @@
 
 The HyperLoRA hypernetwork (thesis ch. 9) runs a Transformer over the instruction tokens plus one learned
 token per target layer; this module is its output stage. Layer ``l``'s output token (d) goes through
-``HyperHead`` s shared by all target layers of the same shape (the two MLP layers of a Transformer block
-have two shapes, (D, 4D) and (4D, D), so a VLA has two pairs of heads) and becomes that layer's
-``A`` (R, in) and ``B`` (out, R), batched over the B tasks/samples.
+the ``HyperHead`` shared by all target layers of the same shape (the two MLP layers of a Transformer
+block have two shapes, (D, 4D) and (4D, D), so a VLA has two HyperHeads, each with an A and a B head)
+and becomes that layer's ``A`` (R, in) and ``B`` (out, R), batched over the B tasks/samples.
 
 Initialisation is Bias-HyperInit (``nn.hyper``): head weights are 0, the ``A`` head's bias is drawn like
 PEFT's ``A`` (U(-1/sqrt(in), 1/sqrt(in))) and the ``B`` head's bias is 0, so every context generates

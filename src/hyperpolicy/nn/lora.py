@@ -120,7 +120,9 @@ class LoRALinear(nn.Module):
         else:
             self.register_parameter("lora_A", None)
             self.register_parameter("lora_B", None)
-        self.merged = False
+        # whether W holds s * B A: a buffer, so a checkpoint saved while merged loads as merged
+        self.register_buffer("lora_merged", torch.zeros((), dtype=torch.bool, device=base.weight.device)
+                             if static else None)
         self._sample: tuple[torch.Tensor, torch.Tensor] | None = None
 
     # the wrapped layer's attributes, so code that reads fc.weight keeps working
@@ -143,6 +145,11 @@ class LoRALinear(nn.Module):
     @property
     def has_static(self) -> bool:
         return self.lora_A is not None
+
+    @property
+    def merged(self) -> bool:
+        """Whether the static adapters are folded into the base weight."""
+        return self.lora_merged is not None and bool(self.lora_merged)
 
     def extra_repr(self) -> str:
         return (f"in={self.in_features}, out={self.out_features}, rank={self.rank}, alpha={self.alpha:g}, "
@@ -175,7 +182,7 @@ class LoRALinear(nn.Module):
             return
         with torch.no_grad():
             self.base_layer.weight.add_(self.scale * (self.lora_B @ self.lora_A))  # (out, in)
-        self.merged = True
+            self.lora_merged.fill_(True)
 
     def unmerge(self) -> None:
         """Undo :meth:`merge`: ``W <- W - s * B A`` (no-op when not merged)."""
@@ -183,7 +190,7 @@ class LoRALinear(nn.Module):
             return
         with torch.no_grad():
             self.base_layer.weight.sub_(self.scale * (self.lora_B @ self.lora_A))
-        self.merged = False
+            self.lora_merged.fill_(False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x (..., in), or (B, ..., in) when per-sample adapters are set. Returns (..., out)."""
