@@ -308,6 +308,9 @@ def test_bad_targets_and_ranks_are_clear_errors_and_leave_the_model_unchanged():
     inject_lora(model, MLP_PATHS[:1], rank=2)
     with pytest.raises(ValueError, match="already a LoRA layer"):
         inject_lora(model, MLP_PATHS[:1], rank=2)
+    with pytest.raises(ValueError, match="already a LoRA layer"):
+        inject_lora(model, ["blocks.0.mlp.fc1.base_layer"], rank=2)
+    assert select_linears(model, r".*fc1.*") == ["blocks.1.mlp.fc1"]  # not the wrapped base layer
     with pytest.raises(ValueError, match="trainable module 'head' does not exist"):
         freeze_base(model, train=("head",))
 

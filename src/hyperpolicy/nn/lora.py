@@ -221,8 +221,9 @@ def select_linears(model: nn.Module, pattern: str = MLP_PATTERN) -> list[str]:
         rx = re.compile(pattern)
     except re.error as e:
         raise ValueError(f"LoRA target pattern {pattern!r}: not a valid regular expression ({e})") from e
+    wrapped = {id(m.base_layer) for m in lora_layers(model).values()}  # never LoRA inside LoRA
     found = [name for name, m in model.named_modules()
-             if name and type(m) is nn.Linear and rx.fullmatch(name)]
+             if name and type(m) is nn.Linear and id(m) not in wrapped and rx.fullmatch(name)]
     if not found:
         linears = [name for name, m in model.named_modules() if type(m) is nn.Linear]
         raise ValueError(f"LoRA target pattern {pattern!r} matches no nn.Linear module; the model's Linear "
@@ -237,12 +238,13 @@ def _resolve_targets(model: nn.Module, targets: str | Sequence[str]) -> list[str
     if not paths:
         raise ValueError("LoRA targets: empty list of module paths")
     modules = dict(model.named_modules())
+    wrapped = {id(m.base_layer) for m in lora_layers(model).values()}
     for p in paths:
         if not p or p not in modules:
             raise ValueError(f"LoRA target '{p}': no such module in {type(model).__name__}")
         m = modules[p]
-        if isinstance(m, LoRALinear):
-            raise ValueError(f"LoRA target '{p}': already a LoRA layer")
+        if isinstance(m, LoRALinear) or id(m) in wrapped:
+            raise ValueError(f"LoRA target '{p}': already a LoRA layer (or the layer one wraps)")
         if type(m) is not nn.Linear:
             raise ValueError(f"LoRA target '{p}': expected an nn.Linear, got {type(m).__name__}")
     if len(set(paths)) != len(paths):
