@@ -5,7 +5,8 @@ Both sides run the real CLI, ``python -m hyperpolicy train``, as subprocesses, a
 the 12 generated training robots of the benchmarks (MetaMorph*, ModuMorph) or the first of them (MLP), flat task,
 episode length 1000, 16 envs x 128 steps, 4 epochs of minibatch 512, no KL early stopping (so every iteration
 does the same number of updates whatever the weights do), default env workers and threads of each side's code
-(nothing set in the environment unless --threads is given). Steps/s: the median of the iterations after the
+(nothing set in the environment unless --threads is given; this code's default is 1 torch thread, and a third
+side runs it with 2). Steps/s: the median of the iterations after the
 first (which pays for process start-up caches); a run that cannot finish an iteration within the time limit
 reports the upper bound 2048 / limit.
 
@@ -43,6 +44,7 @@ def busy_loop() -> subprocess.Popen:
 
 def one_run(src: Path, policy: str, robots: str, out: Path, iterations: int, limit_s: float,
             threads: int | None) -> dict:
+    load_start = os.getloadavg()[0]
     ppo = {"total_steps": iterations * 2048, "num_envs": 16, "rollout_steps": 128, "epochs": 4,
            "minibatch_size": 512, "target_kl": None, "checkpoint_every": 1000, "eval_every": 0}
     cmd = [sys.executable, "-m", "hyperpolicy", "train", "--policy", policy, "--robots", robots, "--out", str(out),
@@ -67,7 +69,8 @@ def one_run(src: Path, policy: str, robots: str, out: Path, iterations: int, lim
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{err[-2000:]}")
     rates = [r["steps_per_s"] for r in rows]
     steady = rates[1:] or rates
-    return {"iterations_done": len(rows), "timed_out": timed_out, "wall_s": wall,
+    return {"iterations_done": len(rows), "timed_out": timed_out, "wall_s": wall, "threads": threads,
+            "loadavg_1min": [load_start, os.getloadavg()[0]],
             "steps_per_s": statistics.median(steady) if steady else 2048 / limit_s,
             "upper_bound": not steady, "per_iteration": rates}
 
@@ -93,17 +96,19 @@ def main() -> None:
                                   capture_output=True, text=True).stdout.strip()
         now_rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], check=True,
                                  capture_output=True, text=True).stdout.strip()
-        sides = {"base": base / "src", "now": ROOT / "src"}
+        # side -> (sources, OMP_NUM_THREADS); None: as a user runs it (nothing set)
+        sides = {"base": (base / "src", args.threads), "now": (ROOT / "src", args.threads),
+                 "now_2_threads": (ROOT / "src", 2)}
         robots = generated_set(tmp / "robots", 12, 0, "train")
         robot_arg = {"all": str(tmp / "robots"), "one": robots[0]}
         results = []
         for policy in args.policies.split(","):
             for load in ("idle", "loaded"):
-                for side, src in sides.items():
+                for side, (src, threads) in sides.items():
                     hog = busy_loop() if load == "loaded" else None
                     try:
                         r = one_run(src, policy, robot_arg[POLICIES[policy]], tmp / f"{policy}-{load}-{side}",
-                                    args.iterations, args.limit_s, args.threads)
+                                    args.iterations, args.limit_s, threads)
                     finally:
                         if hog is not None:
                             hog.kill()
@@ -115,8 +120,8 @@ def main() -> None:
     machine = end_machine_record(machine)
     by = {(r["policy"], r["load"], r["side"]): r for r in results}
     table = ["| policy | base idle | now idle | now / base (idle) | base loaded | now loaded | now / base (loaded) "
-             "| loaded / idle, base | loaded / idle, now |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+             "| loaded / idle, base | loaded / idle, now | now, 2 threads: idle | loaded | loaded / idle |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     summary = {}
     for policy in args.policies.split(","):
         v = {k: by[(policy, *k)]["steps_per_s"] for k in [(ld, s) for ld in ("idle", "loaded") for s in sides]}
@@ -124,12 +129,15 @@ def main() -> None:
         s = {"now_over_base_idle": v[("idle", "now")] / v[("idle", "base")],
              "now_over_base_loaded": v[("loaded", "now")] / v[("loaded", "base")],
              "loaded_over_idle_base": v[("loaded", "base")] / v[("idle", "base")],
-             "loaded_over_idle_now": v[("loaded", "now")] / v[("idle", "now")]}
+             "loaded_over_idle_now": v[("loaded", "now")] / v[("idle", "now")],
+             "loaded_over_idle_now_2_threads": v[("loaded", "now_2_threads")] / v[("idle", "now_2_threads")]}
         summary[policy] = s
         table.append(f"| {policy} | {ub[('idle', 'base')]}{v[('idle', 'base')]:,.0f} | {v[('idle', 'now')]:,.0f} | "
                      f"{s['now_over_base_idle']:.2f} | {ub[('loaded', 'base')]}{v[('loaded', 'base')]:,.0f} | "
                      f"{v[('loaded', 'now')]:,.0f} | {s['now_over_base_loaded']:.2f} | "
-                     f"{s['loaded_over_idle_base']:.2f} | {s['loaded_over_idle_now']:.2f} |")
+                     f"{s['loaded_over_idle_base']:.2f} | {s['loaded_over_idle_now']:.2f} | "
+                     f"{v[('idle', 'now_2_threads')]:,.0f} | {ub[('loaded', 'now_2_threads')]}"
+                     f"{v[('loaded', 'now_2_threads')]:,.0f} | {s['loaded_over_idle_now_2_threads']:.2f} |")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     cmd = "python scripts/measurements/ppo_throughput.py " + " ".join(sys.argv[1:])
