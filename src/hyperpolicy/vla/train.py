@@ -1,0 +1,447 @@
+"""Behaviour cloning of the VLA policies (``hypervla``, ``monolithic``, ``base``): one readable loop.
+
+    # SETUP   dataset (checked: schema, NaNs, images, instructions), the policy with the dataset's dimensions
+    #         and statistics, AdamW over the policy's param groups (weight decay 0.05 on the HN heads), the EMA;
+    #         nothing is written before all of it succeeded (no half-written run for bad input)
+    # SAMPLE  a task-balanced batch drawn from (seed, step) alone, so a resumed run draws what the
+    #         uninterrupted one did; under torchrun each rank takes its share of the one global batch
+    # STEP    forward in training mode (paraphrase sampling, image augmentation), backward, the ranks' mean
+    #         gradient, clipping, warm-up + rsqrt LR, AdamW, EMA update
+    # LOG     metrics.jsonl + TensorBoard every ``log_every`` steps; a tqdm bar on rank 0
+    # SAVE    atomic checkpoints (rank 0): training weights, optimizer, the EMA; bit-identical ``--resume``
+
+The run directory (``runs.RunDir``) records ``kind: "vla"``, this config, the policy config actually built
+and the environment settings of the dataset (camera, image size, episode limit), which evaluation reuses.
+:func:`load_vla_run` returns a :class:`~hyperpolicy.runs.Run` whose ``policy`` carries the EMA weights.
+
+Shapes: B batch, K chunk length, A action width, S state width.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from hyperpolicy import keys
+from hyperpolicy.data.dataset import DatasetConfig, DemoDataset, TaskBalancedSampler
+from hyperpolicy.data.errors import DatasetError
+from hyperpolicy.data.lerobot import INFO_PATH, TASKS_PATH
+from hyperpolicy.runs import (
+    CheckpointError,
+    Run,
+    RunDir,
+    TrainingDivergedError,
+    load_checkpoint,
+    load_model_weights,
+    save_checkpoint,
+)
+from hyperpolicy.runs.checkpoint import optimizer_from_tensors
+from hyperpolicy.utils.config import config_from_dict
+from hyperpolicy.utils.dist import (
+    average_gradients,
+    check_ranks_agree,
+    dist_info,
+    init_distributed,
+    mean_over_ranks,
+    shutdown_distributed,
+)
+from hyperpolicy.vla.encoders import TextEncoder
+from hyperpolicy.vla.policies import POLICIES, PRESET_NAMES, VLAPolicy, make_config, policy_class
+
+KIND = "vla"
+EMA_PREFIX = "ema/"
+TIMING_KEYS = ("time", "samples_per_s")
+"""Metrics fields that depend on the machine's speed (everything else in a row is reproducible)."""
+
+TRAIN_PRESETS: dict[str, dict[str, Any]] = {
+    # the thesis: 100k steps of batch 256, 2k warm-up (REFERENCE.md §5)
+    "thesis": {"steps": 100_000, "batch_size": 256, "warmup_steps": 2_000},
+    # 2 CPU cores: what the issue's plain image BC needed (12-25 min on one core)
+    "cpu": {"steps": 3_000, "batch_size": 64, "warmup_steps": 200},
+}
+
+
+@dataclass(frozen=True)
+class VLATrainConfig:
+    """``hyperpolicy vla train``: behaviour cloning of one VLA policy on one demonstration dataset."""
+
+    data: str
+    """LeRobot v3.0 dataset directory (e.g. from ``hyperpolicy demos collect``)."""
+    policy: str = "hypervla"
+    """VLA policy to train: hypervla, monolithic or base."""
+    preset: str = "cpu"
+    """Model size and schedule preset: ``thesis`` or ``cpu``."""
+    policy_overrides: dict[str, Any] = field(default_factory=dict)
+    """Policy config fields changed from the preset (state/action width and image key come from the dataset)."""
+    steps: int = 3_000
+    """Gradient steps (all ranks together take one step per global batch)."""
+    batch_size: int = 64
+    """Global batch size (split evenly across torchrun ranks)."""
+    lr: float = 3e-4
+    """Peak learning rate (the vision backbone gets vision_lr_scale of it)."""
+    warmup_steps: int = 200
+    """Linear warm-up steps before the inverse-square-root decay."""
+    rsqrt_timescale: int = 10_000
+    """Octo's rsqrt decay after the warm-up: lr * 1 / sqrt((s + timescale) / timescale), s = steps since warm-up."""
+    weight_decay: float = 0.0
+    """AdamW weight decay of every parameter outside the HN heads."""
+    head_weight_decay: float = 0.05
+    """AdamW weight decay of the hypernetwork's output heads (the thesis' 0.05)."""
+    ema_decay: float = 0.999
+    """Decay of the exponential moving average of the weights that evaluation uses (0: the last weights)."""
+    max_grad_norm: float = 1.0
+    """Gradient clipping: largest global gradient norm."""
+    paraphrase: bool = True
+    """Draw each sample's instruction among its task's sentence and paraphrases."""
+    balanced: bool = True
+    """Task-balanced sampling (every task equally likely); off: frames uniformly."""
+    seed: int = 0
+    """Seed of the initialisation, the batches and the augmentation."""
+    log_every: int = 50
+    """Steps per metrics row (the loss is the mean over them)."""
+    checkpoint_every: int = 500
+    """Steps per checkpoint (and at the end)."""
+    keep_checkpoints: int = 3
+    """Checkpoints kept on disk (older ones are deleted)."""
+    device: str = "cpu"
+    """Torch device: cpu, cuda, or auto (cuda when available)."""
+    progress: bool = True
+    """Show a tqdm progress bar (rank 0)."""
+
+    def __post_init__(self) -> None:
+        if self.policy not in POLICIES:
+            raise ValueError(f"VLATrainConfig.policy: unknown policy '{self.policy}', expected one of {sorted(POLICIES)}")
+        if self.preset not in PRESET_NAMES:
+            raise ValueError(f"VLATrainConfig.preset: '{self.preset}' not in {PRESET_NAMES}")
+        for f in ("steps", "batch_size", "log_every", "checkpoint_every", "rsqrt_timescale", "keep_checkpoints"):
+            if getattr(self, f) < 1:
+                raise ValueError(f"VLATrainConfig.{f} must be >= 1, got {getattr(self, f)}")
+        if self.warmup_steps < 0 or self.lr <= 0 or self.max_grad_norm <= 0:
+            raise ValueError("VLATrainConfig: need warmup_steps >= 0, lr > 0 and max_grad_norm > 0")
+        if not 0 <= self.ema_decay < 1:
+            raise ValueError(f"VLATrainConfig.ema_decay must be in [0, 1), got {self.ema_decay}")
+        if self.weight_decay < 0 or self.head_weight_decay < 0:
+            raise ValueError("VLATrainConfig: weight decays must be >= 0")
+        if self.device not in ("cpu", "cuda", "auto") and not self.device.startswith("cuda:"):
+            raise ValueError(f"VLATrainConfig.device: '{self.device}' is not cpu, cuda[:N] or auto")
+        if not isinstance(self.policy_overrides, dict):
+            raise ValueError("VLATrainConfig.policy_overrides must be a JSON object")
+        object.__setattr__(self, "data", str(self.data))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], what: str | None = None) -> VLATrainConfig:
+        return config_from_dict(cls, data, what)
+
+    @classmethod
+    def preset_config(cls, preset: str = "cpu", **fields: Any) -> VLATrainConfig:
+        """The config of schedule ``preset`` (``TRAIN_PRESETS``) with ``fields`` on top."""
+        if preset not in TRAIN_PRESETS:
+            raise ValueError(f"unknown preset '{preset}', expected one of {sorted(TRAIN_PRESETS)}")
+        return cls.from_dict({**TRAIN_PRESETS[preset], "preset": preset, **fields})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def lr_factor(step: int, warmup: int, timescale: int) -> float:
+    """Multiplier of the peak LR at ``step`` (0-based): linear warm-up from 1/warmup to 1 over ``warmup``
+    steps, then Octo's inverse square root ``1 / sqrt((s + timescale) / timescale)``, s = steps after it."""
+    if step < warmup:
+        return (step + 1) / warmup
+    return 1.0 / math.sqrt((step - warmup + timescale) / timescale)
+
+
+# ---------------------------------------------------------------------------------------------- the data
+
+
+def env_settings(dataset: DemoDataset, image_key: str) -> dict[str, Any]:
+    """What evaluation needs to see what the policy saw: the suite, camera, image size and episode limit of the
+    dataset (its ``meta/collection.json`` when it was collected here, else from the image feature)."""
+    coll = dataset.meta.collection
+    h, w, _ = dataset.meta.features[image_key].image_hwc
+    camera = image_key[len(keys.OBS_IMAGES) + 1:]
+    settings = {"suite": coll.get("suite"), "camera": coll.get("camera", camera),
+                "image_size": int(coll.get("image_size", h)), "max_episode_steps": coll.get("max_episode_steps")}
+    env_names = sorted({ep["hyperpolicy/env_name"] for ep in dataset.meta.episodes if ep.get("hyperpolicy/env_name")})
+    return {**settings, "env_names": env_names, "has_paraphrases": any(dataset.meta.paraphrases)}
+
+
+def data_fields(root: Path, overrides: dict[str, Any]) -> dict[str, Any]:
+    """Policy config fields the dataset decides: the image key (its one camera, unless ``image_key`` is given),
+    ``state_dim`` and ``action_dim``. A dataset without images, state, actions or instructions, or whose widths
+    differ from given overrides, raises :class:`DatasetError` naming ``meta/info.json`` and the field."""
+    from hyperpolicy.data.lerobot import DatasetMeta
+
+    meta = DatasetMeta.load(root)
+    info = root / INFO_PATH
+    images = meta.image_keys
+    if not images:
+        raise DatasetError(f"{info}: features: no image feature ({keys.OBS_IMAGES}.<camera>); the VLA policies "
+                           f"need camera frames")
+    image_key = overrides.get("image_key")
+    if image_key is None:
+        if len(images) > 1:
+            raise DatasetError(f"{info}: features: several cameras {images}; choose one with --image-key")
+        image_key = images[0]
+    elif image_key not in images:
+        raise DatasetError(f"{info}: features: no '{image_key}' (image features: {images})")
+    out = {"image_key": image_key}
+    for key, fld in ((keys.OBS_STATE, "state_dim"), (keys.ACTION, "action_dim")):
+        if key not in meta.features:
+            raise DatasetError(f"{info}: features: no '{key}' feature")
+        shape = meta.features[key].shape
+        if len(shape) != 1:
+            raise DatasetError(f"{info}: features.{key}.shape: expected one axis, got {list(shape)}")
+        if fld in overrides and overrides[fld] != shape[0]:
+            raise DatasetError(f"{info}: features.{key}.shape is {list(shape)}, but the policy's {fld} is "
+                               f"{overrides[fld]}")
+        out[fld] = int(shape[0])
+    if not meta.tasks or any(not str(t).strip() for t in meta.tasks):
+        raise DatasetError(f"{root / TASKS_PATH}: task: every task needs an instruction (found {meta.tasks!r})")
+    return out
+
+
+def open_dataset(root: str | Path, chunk_size: int, image_key: str, paraphrase: bool) -> DemoDataset:
+    """The training dataset (checked on open by ``check_dataset``: files, schema, NaN/inf values), chunks of ``chunk_size`` actions,
+    one camera, the episode's first frame as context."""
+    ds = DemoDataset(root, DatasetConfig(chunk_size=chunk_size, paraphrase=paraphrase, context_frame=True,
+                                         image_keys=(image_key,)))
+    if len(ds) == 0:
+        raise DatasetError(f"{Path(root) / INFO_PATH}: the dataset has no frames")
+    return ds
+
+
+def sample_indices(sampler: TaskBalancedSampler | None, n_items: int, batch_size: int, seed: int, step: int
+                   ) -> np.ndarray:
+    """(B,) item indices of step ``step``'s global batch: a pure function of (seed, step)."""
+    if sampler is not None:
+        sampler.set_epoch(step)  # TaskBalancedSampler draws from default_rng([seed, epoch])
+        return np.fromiter(sampler, dtype=np.int64, count=batch_size)
+    return np.random.default_rng([seed, step]).integers(n_items, size=batch_size)
+
+
+def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
+    return {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"VLATrainConfig.device: '{name}' asked for, but CUDA is not available")
+    return torch.device(name)
+
+
+# ---------------------------------------------------------------------------------------------- the EMA
+
+
+def make_ema(policy: VLAPolicy, decay: float) -> torch.optim.swa_utils.AveragedModel:
+    """The EMA of ``policy``'s weights and buffers (``torch.optim.swa_utils``; decay 0: a copy of the last
+    weights). The frozen text encoder is shared, not copied (it is not part of the weights)."""
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    text, policy.text = policy.text, None
+    try:
+        ema = AveragedModel(policy, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
+    finally:
+        policy.text = text
+    ema.module.text = text
+    return ema
+
+
+def ema_tensors(ema: torch.optim.swa_utils.AveragedModel) -> dict[str, torch.Tensor]:
+    out = {EMA_PREFIX + k: v.detach().cpu().contiguous() for k, v in ema.module.state_dict().items()}
+    out[EMA_PREFIX + "n_averaged"] = ema.n_averaged.detach().cpu().clone()
+    return out
+
+
+def load_ema(ema_module: torch.nn.Module, extra: dict[str, torch.Tensor], source: str) -> torch.Tensor:
+    """Load the EMA weights of a checkpoint's extra tensors into ``ema_module``; returns ``n_averaged``."""
+    tensors = {k[len(EMA_PREFIX):]: v for k, v in extra.items() if k.startswith(EMA_PREFIX)}
+    n = tensors.pop("n_averaged", None)
+    if n is None:
+        raise CheckpointError(f"{source}: extra.safetensors has no EMA weights ('{EMA_PREFIX}n_averaged')")
+    load_model_weights(ema_module, tensors, f"{source} (EMA)")
+    return n
+
+
+# ---------------------------------------------------------------------------------------------- the loop
+
+
+def prepare(cfg: VLATrainConfig, text: TextEncoder | None = None) -> tuple[DemoDataset, VLAPolicy, dict[str, Any]]:
+    """The checked dataset, the new policy (seeded, with the dataset's statistics) and the run's env settings."""
+    root = Path(cfg.data)
+    overrides = dict(cfg.policy_overrides)
+    fields = data_fields(root, overrides)
+    try:
+        pcfg = make_config(cfg.policy, cfg.preset, **{**overrides, **fields})
+    except TypeError as e:
+        raise ValueError(f"policy_overrides: {e}") from e
+    ds = open_dataset(root, pcfg.chunk_size, pcfg.image_key, cfg.paraphrase)
+    torch.manual_seed(cfg.seed)
+    if text is not None and text.name != pcfg.text_encoder:
+        text = None
+    policy = policy_class(cfg.policy)(pcfg, text if policy_class(cfg.policy).uses_text else None)
+    policy.set_stats(ds.stats)
+    return ds, policy, env_settings(ds, pcfg.image_key)
+
+
+def train(cfg: VLATrainConfig, out: str | Path, resume: bool = False, log: Callable[[str], None] = print,
+          max_steps: int | None = None, text: TextEncoder | None = None) -> Path:
+    """Train ``cfg.policy`` on ``cfg.data`` into run directory ``out`` (``resume``: continue it from its last
+    intact checkpoint, with the config saved in the run); ``max_steps`` stops this call early (the run stays
+    resumable). ``text`` reuses a loaded text encoder of the same name. Returns the run directory."""
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    rd = RunDir(out)
+    started_dist = init_distributed()
+    rank, world = dist_info()
+    try:
+        # ---------------------------------------------------------------------------------- SETUP
+        if resume:
+            cfg = saved_config(rd)
+        elif rd.exists():
+            raise FileExistsError(f"{rd.path} already holds a run; pass --resume to continue it or choose another --out")
+        if cfg.batch_size % world:
+            raise ValueError(f"VLATrainConfig.batch_size {cfg.batch_size} is not divisible by the {world} ranks")
+        device = resolve_device(cfg.device)
+        ds, policy, env = prepare(cfg, text)
+        policy.to(device)
+        optimizer = torch.optim.AdamW(policy.param_groups(cfg.lr, cfg.weight_decay, cfg.head_weight_decay))
+        base_lrs = [g["lr"] for g in optimizer.param_groups]
+        ema = make_ema(policy, cfg.ema_decay)
+        sampler = TaskBalancedSampler(ds, num_samples=cfg.batch_size, seed=cfg.seed) if cfg.balanced else None
+        step, pending = 0, []
+        if resume:
+            ckpt = load_checkpoint(rd.path)
+            load_model_weights(policy, ckpt["model"], str(ckpt["path"]))
+            optimizer_from_tensors(optimizer, ckpt["optimizer"], ckpt["optimizer_groups"])
+            ema.n_averaged.copy_(load_ema(ema.module, ckpt["extra"], str(ckpt["path"])))
+            state = ckpt["state"]
+            if int(state.get("world_size", 1)) != world:
+                raise CheckpointError(f"{ckpt['path']}: written by {state.get('world_size', 1)} ranks; resume it "
+                                      f"with as many (not {world})")
+            step, pending = int(state["step"]), list(state.get("pending_losses", []))
+            if rank == 0:
+                rd.truncate_metrics(step, key="step")
+                rd.set_aside_checkpoints_after(ckpt["path"].name)
+        elif rank == 0:  # everything above succeeded: only now does the run directory appear
+            rd.write_config(KIND, {**cfg.to_dict(), "policy_config": policy.config.to_dict(), "env": env})
+        writer = SummaryWriter(str(rd.tb_dir)) if rank == 0 else None
+        n_params = sum(p.numel() for p in policy.parameters())
+        if rank == 0 and step == 0:
+            log(f"[vla] {cfg.policy} ({cfg.preset}): {n_params:,} params; {len(ds):,} frames, {len(ds.tasks)} tasks; "
+                f"{cfg.steps:,} steps of batch {cfg.batch_size}, world {world}, device {device}")
+        stop = cfg.steps if max_steps is None else min(cfg.steps, step + max_steps)
+        bar = tqdm(total=cfg.steps, initial=step, desc=f"vla {cfg.policy}", unit="step",
+                   disable=rank != 0 or not cfg.progress)
+        t_log, n_log = time.perf_counter(), 0
+        policy.train()
+        while step < stop:
+            # ------------------------------------------------------------------------------ SAMPLE
+            idx = sample_indices(sampler, len(ds), cfg.batch_size, cfg.seed, step)[rank::world]  # this rank's share
+            # paraphrase draws, augmentation (and diffusion noise) of this step and rank: a resumed run draws
+            # what the uninterrupted one did
+            torch.manual_seed(int(np.random.default_rng([cfg.seed, step, rank, 1]).integers(2**62)))
+            batch = to_device(ds.get_batch(idx), device)
+            # ------------------------------------------------------------------------------ STEP
+            factor = lr_factor(step, cfg.warmup_steps, cfg.rsqrt_timescale)
+            for g, base in zip(optimizer.param_groups, base_lrs):
+                g["lr"] = base * factor
+            loss, _ = policy(batch)
+            if not torch.isfinite(loss):
+                raise TrainingDivergedError(f"vla step {step}: loss is {loss.item()}")
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            average_gradients(policy.parameters())
+            grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+            if not torch.isfinite(grad_norm):
+                raise TrainingDivergedError(f"vla step {step}: gradient norm is {grad_norm.item()}")
+            optimizer.step()
+            ema.update_parameters(policy)
+            (mean_loss,) = mean_over_ranks(loss)
+            pending.append(float(mean_loss))
+            step += 1
+            n_log += len(idx) * world
+            bar.update(1)
+            # ------------------------------------------------------------------------------ LOG
+            if step % cfg.log_every == 0 or step == cfg.steps:
+                now = time.perf_counter()
+                row = {"step": step, "loss": float(np.mean(pending)), "lr": cfg.lr * factor,
+                       "grad_norm": float(grad_norm), "samples_per_s": n_log / max(now - t_log, 1e-9),
+                       "time": time.time()}
+                pending, t_log, n_log = [], now, 0
+                if rank == 0:
+                    rd.append_metrics(row)
+                    writer.add_scalar("losses/bc", row["loss"], step)
+                    writer.add_scalar("charts/learning_rate", row["lr"], step)
+                    writer.add_scalar("charts/samples_per_s", row["samples_per_s"], step)
+                    writer.add_scalar("train/grad_norm", row["grad_norm"], step)
+                    bar.set_postfix(loss=f"{row['loss']:.4f}")
+                    if not cfg.progress:
+                        log(f"[vla] step {step}/{cfg.steps} loss {row['loss']:.5f} lr {row['lr']:.2e} "
+                            f"{row['samples_per_s']:.0f} samples/s")
+            # ------------------------------------------------------------------------------ SAVE
+            if rank == 0 and (step % cfg.checkpoint_every == 0 or step == stop):
+                save_checkpoint(rd.path, f"step_{step:07d}", policy, optimizer, ema_tensors(ema),
+                                {"step": step, "done": step >= cfg.steps, "world_size": world,
+                                 "pending_losses": pending}, keep=cfg.keep_checkpoints)
+        bar.close()
+        if writer is not None:
+            writer.close()
+        if world > 1:
+            check_ranks_agree(list(policy.parameters()) + list(ema.module.parameters()), rd.path / "ddp_check.json")
+    finally:
+        shutdown_distributed(started_dist)
+    return rd.path
+
+
+# ---------------------------------------------------------------------------------------------- loading
+
+
+def saved_config(rd: RunDir) -> VLATrainConfig:
+    """The training config recorded in a VLA run's ``config.json``."""
+    raw = rd.require_kind(KIND, "a VLA run")
+    raw.pop("policy_config", None)
+    raw.pop("env", None)
+    try:
+        return VLATrainConfig.from_dict(raw, str(rd.config_path))
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{rd.config_path}: invalid VLA training config: {e}") from e
+
+
+def load_vla_run(run: str | Path, checkpoint: str | None = None, text: TextEncoder | None = None) -> Run:
+    """A VLA run's policy with its EMA weights, in eval mode, from the newest intact checkpoint (or ``checkpoint``).
+
+    The architecture comes from ``RUN/config.json`` (``policy_config``), never from flags. ``Run.info`` holds the
+    dataset's environment settings (``env``: suite, camera, image size, episode limit, training tasks)."""
+    rd = RunDir(run)
+    cfg = saved_config(rd)
+    raw = rd.read_config()
+    for k in ("policy_config", "env"):
+        if not isinstance(raw.get(k), dict):
+            raise CheckpointError(f"{rd.config_path}: missing field '{k}'")
+    cls = policy_class(cfg.policy)
+    try:
+        pcfg = config_from_dict(cls.config_class, raw["policy_config"], f"{rd.config_path}: policy_config")
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(str(e)) from e
+    ckpt = load_checkpoint(rd.path, checkpoint)
+    if text is not None and text.name != pcfg.text_encoder:
+        text = None
+    policy = cls(pcfg, text if cls.uses_text else None)
+    load_ema(policy, ckpt["extra"], str(ckpt["path"]))
+    policy.eval()
+    env = dict(raw["env"])
+    return Run(KIND, cfg, policy, None, None, str(env.get("suite") or "unknown"),
+               {k: env.get(k) for k in ("camera", "image_size", "max_episode_steps")}, rd.path,
+               int(ckpt["state"]["step"]), "step", {"env": env})
