@@ -4,4 +4,5 @@ import sys
 
 from hyperpolicy.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # guarded: spawned worker processes (vla eval) import the main module
+    sys.exit(main())

@@ -1,0 +1,204 @@
+"""``hyperpolicy vla``: vision-language-action policies (HyperVLA, the monolithic VLA, the base policy alone).
+
+    hyperpolicy vla train --policy hypervla --data DEMOS --out RUN [--preset cpu|thesis] [flags]
+    torchrun --nproc_per_node=2 -m hyperpolicy vla train ...           (DDP, gloo on CPU)
+    hyperpolicy vla train --out RUN --resume [--steps N]               (continue; --steps extends the run)
+    hyperpolicy vla eval --run RUN --tasks mt10 --episodes-per-task 5 --json OUT [--seed 1000] [--workers W]
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from hyperpolicy.cli import CLIError
+from hyperpolicy.cli.train import json_arg
+from hyperpolicy.runs.layout import RunDir
+
+EXTENDABLE = ("steps",)
+"""Training fields that ``--resume`` may change: the budget (the rsqrt schedule does not depend on it)."""
+CHEAP = ("progress", "log_every", "checkpoint_every", "keep_checkpoints")
+"""Fields that do not change what is trained; ``--resume`` takes them from the command line if given."""
+
+
+def register(subparsers) -> None:
+    from hyperpolicy.utils.config import add_config_flags, field_docs
+    from hyperpolicy.vla.evaluate import ACTION_MODES, VLAEvalConfig
+    from hyperpolicy.vla.policies import POLICIES, PRESET_NAMES
+    from hyperpolicy.vla.train import TRAIN_PRESETS, VLATrainConfig
+
+    group = subparsers.add_parser("vla", help="vision-language-action policies: {subcommands}")
+    sub = group.add_subparsers(dest="vla_command", metavar="SUBCOMMAND", required=True)
+
+    p = sub.add_parser("train", help="behaviour cloning of a VLA policy on demonstrations (torchrun for DDP)",
+                       description="Every field of the training config and of the --policy's config has a flag "
+                                   "(help: the field's docstring). Precedence: --preset < --policy-config JSON < flag.")
+    docs = field_docs(VLATrainConfig)
+    presets = ", ".join(f"{k} = {v['steps']:,} x {v['batch_size']}" for k, v in TRAIN_PRESETS.items())
+    train_flags = add_config_flags(p, VLATrainConfig, exclude=("policy_overrides",), extra={
+        "data": {"required": False, "metavar": "DIR", "help": docs["data"] + " (required unless --resume)"},
+        "policy": {"choices": sorted(POLICIES)},
+        "preset": {"choices": list(PRESET_NAMES), "help": docs["preset"] + f" (steps x batch: {presets}; "
+                                                                            f"default cpu)"},
+        **{k: {"help": docs[k] + " (default: the --preset's)"} for k in ("steps", "batch_size", "warmup_steps")},
+    })
+    policy_flags = add_config_flags(p, {k: c.config_class for k, c in POLICIES.items()}, option="policy",
+                                    title="policy (the --policy's config; state/action widths come from the data)",
+                                    exclude=("state_dim", "action_dim"), default_note="the --preset's")
+    p.add_argument("--policy-config", default=None, help="JSON object of policy config fields")
+    p.add_argument("--out", required=True, help="run directory (new, or the run to --resume)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its last intact checkpoint, with its saved config (only "
+                        "--steps may change, to extend it)")
+    p.set_defaults(func=train_cmd, train_flags=train_flags, policy_flags=policy_flags)
+
+    e = sub.add_parser("eval", help="closed-loop Meta-World episodes of a VLA run: success per task",
+                       description="Seen tasks from new seeds (MT1 seed --seed; the demonstrations used 0), "
+                                   "optionally with paraphrased or user-supplied instructions; env worker "
+                                   "processes in parallel.")
+    eval_flags = add_config_flags(e, VLAEvalConfig, exclude=("instructions", "progress"), extra={
+        "tasks": {"nargs": None, "type": str, "metavar": "mt10|TASK,TASK",
+                  "help": "Meta-World tasks: mt10, mt50 or comma-separated v3 names (default: mt10)"},
+        "action_mode": {"choices": list(ACTION_MODES)},
+    })
+    e.add_argument("--run", required=True, help="VLA run directory (hyperpolicy vla train)")
+    e.add_argument("--instructions", default=None, metavar="FILE.json",
+                   help="JSON object task -> instruction: evaluate with these sentences instead of the canonical ones")
+    e.add_argument("--json", default=None, metavar="OUT", help="write the results here")
+    e.add_argument("--no-progress", action="store_true")
+    e.set_defaults(func=eval_cmd, eval_flags=eval_flags)
+
+
+def train_config(args):
+    """The VLATrainConfig of a new run's command line: --preset < --policy-config < flags."""
+    from hyperpolicy.utils.config import ConfigFlagError
+    from hyperpolicy.vla.train import VLATrainConfig
+
+    fields = args.train_flags.values(args)
+    if "data" not in fields:
+        raise CLIError("--data is required (unless --resume)")
+    policy = fields.get("policy", "hypervla")
+    try:
+        overrides = {**json_arg(args.policy_config, "--policy-config"), **args.policy_flags.values(args, policy)}
+    except ConfigFlagError as e:
+        raise CLIError(str(e)) from e
+    return VLATrainConfig.preset_config(fields.pop("preset", "cpu"), **fields, policy_overrides=overrides)
+
+
+def resume_config(args, rd: RunDir):
+    """The saved config of the run to resume; a flag that differs from it is refused naming both values, except
+    ``--steps`` (extends the run) and the logging fields."""
+    import dataclasses
+
+    from hyperpolicy.utils.config import ConfigFlagError
+    from hyperpolicy.vla.train import saved_config
+
+    cfg = saved_config(rd)
+    saved_policy = rd.read_config().get("policy_config", {})
+    try:
+        policy_given = {**json_arg(args.policy_config, "--policy-config"),
+                        **args.policy_flags.values(args, cfg.policy)}
+    except ConfigFlagError as e:
+        raise CLIError(str(e)) from e
+    changes = {}
+    for name, value in args.train_flags.values(args).items():
+        saved = getattr(cfg, name)
+        if name in EXTENDABLE or name in CHEAP:
+            changes[name] = value
+        elif _plain(value) != _plain(saved):
+            raise CLIError(f"{args.train_flags.fields[name]} {json.dumps(_plain(value))} conflicts with the run's "
+                           f"config ({name} = {json.dumps(_plain(saved))} in {rd.config_path}); with --resume the "
+                           f"run's config is used (only --steps may change, to extend the run)")
+    for name, value in policy_given.items():
+        if name not in saved_policy or _plain(value) != _plain(saved_policy[name]):
+            raise CLIError(f"policy field '{name}' = {json.dumps(_plain(value))} conflicts with the run's policy "
+                           f"config in {rd.config_path}; the architecture comes from the run")
+    if changes:
+        state = rd.last_state() or {}
+        if changes.get("steps", cfg.steps) < int(state.get("step", 0)):
+            raise CLIError(f"--steps {changes['steps']}: the run has already trained {state['step']} steps")
+        try:
+            cfg = dataclasses.replace(cfg, **changes)
+        except (TypeError, ValueError) as e:
+            raise CLIError(str(e)) from e
+    return cfg
+
+
+def _plain(value):
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def train_cmd(args) -> int:
+    from hyperpolicy.utils.dist import barrier, init_distributed, is_main, shutdown_distributed
+    from hyperpolicy.vla.train import KIND, train
+
+    out = Path(args.out)
+    started = init_distributed()  # under torchrun: rank 0 alone changes the run, the others wait for it
+    try:
+        if args.resume:
+            rd = RunDir(out)
+            if not rd.exists():
+                raise CLIError(f"--resume: {out} holds no run (no {rd.config_path.name})")
+            cfg = resume_config(args, rd)
+            barrier()
+            if is_main():
+                raw = rd.read_config()
+                raw.pop("kind", None)
+                new = {**raw, **{k: getattr(cfg, k) for k in (*EXTENDABLE, *CHEAP)}}
+                if new != raw:
+                    rd.write_config(KIND, new)
+            barrier()
+        else:
+            cfg = train_config(args)
+        train(cfg, out, resume=args.resume)
+    finally:
+        shutdown_distributed(started)
+    if is_main():
+        print(f"run written to {out}")
+    return 0
+
+
+def read_instructions(path: str) -> dict[str, str]:
+    """``--instructions FILE.json``: a JSON object Meta-World task -> instruction; unknown tasks are named."""
+    from hyperpolicy.envs.manipulation import INSTRUCTIONS
+
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CLIError(f"--instructions {p}: not a readable JSON file ({e})") from e
+    if not isinstance(data, dict) or not all(isinstance(v, str) and v.strip() for v in data.values()):
+        raise CLIError(f"--instructions {p}: expected a JSON object of task -> non-empty instruction")
+    unknown = sorted(k for k in data if k not in INSTRUCTIONS)
+    if unknown:
+        raise CLIError(f"--instructions {p}: unknown Meta-World task(s) {unknown} (expected v3 names such as "
+                       f"'reach-v3')")
+    return data
+
+
+def eval_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_output_file
+    from hyperpolicy.utils.io import atomic_write_json
+    from hyperpolicy.vla.evaluate import VLAEvalConfig, evaluate_vla
+
+    check_output_file(args.json, "--json")  # before the episodes, not after them
+    fields = args.eval_flags.values(args)
+    if args.instructions:
+        fields["instructions"] = read_instructions(args.instructions)
+        fields.setdefault("tasks", ",".join(fields["instructions"]))
+    try:
+        cfg = VLAEvalConfig.from_dict({**fields, "progress": not args.no_progress})
+    except ValueError as e:
+        raise CLIError(str(e)) from e
+    res = evaluate_vla(args.run, cfg)
+    width = max(len(t) for t in res["tasks"])
+    for task, r in res["tasks"].items():
+        print(f"{task:<{width}}  success {r['success']:.2f} ({sum(r['successes'])}/{r['episodes']})"
+              f"{'' if r['seen'] else '  (not in the training data)'}")
+    print(f"{'mean':<{width}}  success {res['mean_success']:.2f}   ({res['instruction_source']} instructions, "
+          f"seed {res['seed']}, action {res['action_mode']}, {res['seconds']:.0f} s)")
+    if args.json:
+        atomic_write_json(args.json, res)
+    return 0
