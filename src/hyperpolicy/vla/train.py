@@ -118,7 +118,8 @@ class VLATrainConfig:
 
     def __post_init__(self) -> None:
         if self.policy not in POLICIES:
-            raise ValueError(f"VLATrainConfig.policy: unknown policy '{self.policy}', expected one of {sorted(POLICIES)}")
+            raise ValueError(f"VLATrainConfig.policy: unknown policy '{self.policy}', expected one of "
+                             f"{sorted(POLICIES)}")
         if self.preset not in PRESET_NAMES:
             raise ValueError(f"VLATrainConfig.preset: '{self.preset}' not in {PRESET_NAMES}")
         for f in ("steps", "batch_size", "log_every", "checkpoint_every", "rsqrt_timescale", "keep_checkpoints"):
@@ -210,8 +211,8 @@ def data_fields(root: Path, overrides: dict[str, Any]) -> dict[str, Any]:
 
 
 def open_dataset(root: str | Path, chunk_size: int, image_key: str, paraphrase: bool) -> DemoDataset:
-    """The training dataset (checked on open by ``check_dataset``: files, schema, NaN/inf values), chunks of ``chunk_size`` actions,
-    one camera, the episode's first frame as context."""
+    """The training dataset (checked on open by ``check_dataset``: files, schema, NaN/inf values), chunks of
+    ``chunk_size`` actions, one camera, the episode's first frame as context."""
     ds = DemoDataset(root, DatasetConfig(chunk_size=chunk_size, paraphrase=paraphrase, context_frame=True,
                                          image_keys=(image_key,)))
     if len(ds) == 0:
@@ -310,7 +311,8 @@ def train(cfg: VLATrainConfig, out: str | Path, resume: bool = False, log: Calla
         if resume:
             cfg = saved_config(rd)
         elif rd.exists():
-            raise FileExistsError(f"{rd.path} already holds a run; pass --resume to continue it or choose another --out")
+            raise FileExistsError(f"{rd.path} already holds a run; pass --resume to continue it or choose another "
+                                  f"--out")
         if cfg.batch_size % world:
             raise ValueError(f"VLATrainConfig.batch_size {cfg.batch_size} is not divisible by the {world} ranks")
         device = resolve_device(cfg.device)
