@@ -135,7 +135,9 @@ def test_ddp_two_gloo_ranks_keep_identical_parameters(data, tmp_path):
     assert [r["step"] for r in rows] == [1, 2, 3]  # rank 0 alone writes
     assert RunDir(out).last_state()["world_size"] == 2
     # a checkpoint of 2 ranks is not resumed by one process (the batches would be split differently)
+    config = (out / "config.json").read_text()
     assert main(["vla", "train", "--out", str(out), "--resume", "--steps", "4"]) == 2
+    assert (out / "config.json").read_text() == config  # refused before anything changed
 
 
 # ---- the command line and bad input --------------------------------------------------------------------

@@ -91,9 +91,15 @@ def resume_config(args, rd: RunDir):
     import dataclasses
 
     from hyperpolicy.utils.config import ConfigFlagError
+    from hyperpolicy.utils.dist import dist_info
     from hyperpolicy.vla.train import saved_config
 
     cfg = saved_config(rd)
+    state = rd.last_state() or {}
+    world = dist_info()[1]
+    if int(state.get("world_size", 1)) != world:
+        raise CLIError(f"--resume: the last checkpoint of {rd.path} was written by {state['world_size']} ranks; "
+                       f"resume it with as many (not {world}): the batches would be split differently")
     saved_policy = rd.read_config().get("policy_config", {})
     try:
         policy_given = {**json_arg(args.policy_config, "--policy-config"),
@@ -114,7 +120,6 @@ def resume_config(args, rd: RunDir):
             raise CLIError(f"policy field '{name}' = {json.dumps(_plain(value))} conflicts with the run's policy "
                            f"config in {rd.config_path}; the architecture comes from the run")
     if changes:
-        state = rd.last_state() or {}
         if changes.get("steps", cfg.steps) < int(state.get("step", 0)):
             raise CLIError(f"--steps {changes['steps']}: the run has already trained {state['step']} steps")
         try:

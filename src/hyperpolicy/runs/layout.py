@@ -109,7 +109,7 @@ class RunDir:
         atomic_write_json(self.config_path, {"kind": kind, **config})
 
     def kind(self) -> str:
-        """Which trainer wrote the run: ``ppo`` or ``distill`` (runs written before the field existed are
+        """Which trainer wrote the run: ``ppo``, ``distill`` or ``vla`` (runs written before the field existed are
         recognised by their config's shape)."""
         raw = self.read_config()
         if "kind" in raw:
