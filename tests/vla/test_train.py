@@ -61,28 +61,28 @@ def test_config_refuses_unknown_keys_and_bad_values(data):
 
 
 def test_hypervla_overfits_two_episodes_per_task_and_the_run_records_what_it_is(data, tiny_text_dir, tmp_path):
-    cfg = tiny_cfg(data, "hypervla", tiny_text_dir, steps=120, batch_size=16, lr=2e-3, warmup_steps=10,
-                   log_every=10, checkpoint_every=60, ema_decay=0.9, paraphrase=False, policy_overrides=NO_AUG)
+    cfg = tiny_cfg(data, "hypervla", tiny_text_dir, steps=80, batch_size=16, lr=2e-3, warmup_steps=10,
+                   log_every=10, checkpoint_every=40, ema_decay=0.9, paraphrase=False, policy_overrides=NO_AUG)
     out = train(cfg, tmp_path / "run", log=quiet)
     rows = RunDir(out).read_metrics()
     losses = [r["loss"] for r in rows]
-    assert [r["step"] for r in rows] == list(range(10, 121, 10))
+    assert [r["step"] for r in rows] == list(range(10, 81, 10))
     assert all(np.isfinite(losses))
-    assert losses[-1] < 0.25 * losses[0], losses  # measured: ~0.1x
+    assert losses[-1] < 0.05 * losses[0], losses  # measured: 1.0 -> 0.012
     raw = json.loads((out / "config.json").read_text())
     assert raw["kind"] == "vla" and raw["policy"] == "hypervla"
     assert raw["policy_config"]["image_key"] == keys.image_key("corner") and raw["policy_config"]["action_dim"] == 4
     assert raw["env"]["camera"] == "corner" and raw["env"]["image_size"] == 16
     assert raw["env"]["env_names"] == ["button-press-topdown-v3", "reach-v3"]
     state = RunDir(out).last_state()
-    assert state["done"] and state["step"] == 120
+    assert state["done"] and state["step"] == 80
     groups = {g["name"]: g for g in state["optimizer_param_groups"]}
     assert groups["heads"]["weight_decay"] == 0.05 and groups["rest"]["weight_decay"] == 0.0
     assert groups["vision"]["lr"] == pytest.approx(0.1 * groups["rest"]["lr"])
 
     # the loaded run acts with the EMA weights (not the last ones) and fits the data better than at the start
     run = load_vla_run(out)
-    assert run.kind == "vla" and run.step == 120 and not run.policy.training
+    assert run.kind == "vla" and run.step == 80 and not run.policy.training
     ckpt = RunDir(out).last_checkpoint()
     ema = {k[4:]: v for k, v in load_file(str(ckpt / "extra.safetensors")).items() if k.startswith("ema/")}
     last = load_file(str(ckpt / "model.safetensors"))
