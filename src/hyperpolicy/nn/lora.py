@@ -35,9 +35,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-MLP_PATTERN = r"(?:.*\.)?(?:blocks|layers)\.\d+\.(?:mlp\.fc[12]|ff\.[02])"
+MLP_PATTERN = r"(?:.*\.)?(?:blocks|layers)\.\d+\.(?:mlp\.fc[12]|ff\.[02]|ff[12])"
 """Module names of the two MLP layers of every Transformer block: ``blocks.{i}.mlp.fc1/fc2`` (timm / Octo
-naming) and ``layers.{i}.ff.0/ff.2`` (:class:`hyperpolicy.nn.transformer.TransformerEncoder`), under any
+naming), ``layers.{i}.ff.0/ff.2`` (:class:`hyperpolicy.nn.transformer.TransformerEncoder`) and
+``layers.{i}.ff1/ff2`` (:class:`hyperpolicy.nn.functional.TargetTransformer` and its module view), under any
 prefix."""
 
 

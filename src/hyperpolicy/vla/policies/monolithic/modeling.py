@@ -10,6 +10,8 @@ at every step: that is the per-step cost HyperVLA is compared against.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import torch
 from torch import nn
 
@@ -48,7 +50,9 @@ class MonolithicPolicy(VLAPolicy):
         self.action_head = self.make_action_head(d)
         self.weights = DirectParams({**self.transformer.param_shapes, **self.action_head.param_shapes})
 
-    def embed(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def tokens(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The Transformer's input for ``batch``: tokens x (B, L, d) = [T instruction, N image, proprio, readout],
+        key_padding_mask (B, L) and the block attention mask (L, L)."""
         text, text_pad = self.text_tokens(batch)  # (B, T, D_t), (B, T)
         B, T, _ = text.shape
         tokens, _ = self.vision(self.images(batch))  # (B, N, D_v)
@@ -56,7 +60,14 @@ class MonolithicPolicy(VLAPolicy):
         obs = torch.cat([self.image_proj(tokens), self.proprio(self.state(batch))], 1) + self.obs_pos  # (B, N+1, d)
         x = torch.cat([self.text_proj(text) + self.text_pos[:, :T], obs, self.readout.expand(B, -1, -1)], 1)
         pad = torch.cat([text_pad, text_pad.new_zeros(B, N + 2)], 1)  # (B, T + N + 2)
-        mask = block_attention_mask(T, N + 1).to(x.device)
+        return x, pad, block_attention_mask(T, N + 1).to(x.device)
+
+    def embed(self, batch: Batch, *, lora: Mapping[str, tuple[torch.Tensor, torch.Tensor]] | None = None,
+              lora_scale: float = 1.0) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """(readout (B, d), the weights). ``lora``: adapters of Transformer linear layers by their name in
+        ``transformer.linear_shapes`` (``layers.{i}.ff1``, ...), static or per sample (HyperLoRA)."""
+        x, pad, mask = self.tokens(batch)
         params = self.weights.params()
-        x = self.transformer(x, params, key_padding_mask=pad, attn_mask=mask)  # (B, L, d)
+        x = self.transformer(x, params, key_padding_mask=pad, attn_mask=mask, lora=lora,
+                             lora_scale=lora_scale)  # (B, L, d)
         return x[:, -1], params  # readout (B, d)
