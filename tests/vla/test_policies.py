@@ -10,7 +10,6 @@ import torch
 from hyperpolicy import keys
 from hyperpolicy.runs.errors import CheckpointError
 from hyperpolicy.vla.policies import (
-    POLICIES,
     BaseConfig,
     BasePolicy,
     HyperVLAConfig,
@@ -32,7 +31,7 @@ TINY = {
     "monolithic": {**TINY_COMMON, "d_model": 16, "layers": 1, "heads": 2, "mlp": 32},
     "base": {**TINY_COMMON, "head_dim": 16, "head_layers": 1, "head_heads": 2, "head_mlp": 32},
 }
-NAMES = sorted(POLICIES)
+NAMES = sorted(TINY)  # the stand-alone policies; the LoRA-adapted ones (a base folder each): test_hyperlora.py
 NO_AUG = {"aug_shift": 0, "aug_brightness": 0.0, "aug_contrast": 0.0, "aug_saturation": 0.0}
 
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 import contextlib
 import math
 import re
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import torch
@@ -360,12 +360,14 @@ class ParameterReport:
                 f"LoRA adapters {self.adapters:,}){'; ' + parts if parts else ''}")
 
 
-def parameter_report(model: nn.Module) -> ParameterReport:
-    """Count the model's parameters (shared tensors once)."""
+def parameter_report(model: nn.Module, adapters: Iterable[nn.Parameter] = ()) -> ParameterReport:
+    """Count the model's parameters (shared tensors once). ``adapters``: parameters that count as LoRA adapters
+    besides those of its ``LoRALinear`` layers (static adapters held outside such layers)."""
     seen: dict[int, tuple[str, nn.Parameter]] = {}
     for name, p in model.named_parameters():
         seen.setdefault(id(p), (name, p))
     adapter_ids = {id(p) for m in lora_layers(model).values() if m.has_static for p in (m.lora_A, m.lora_B)}
+    adapter_ids |= {id(p) for p in adapters}
     by_module: dict[str, int] = {}
     for name, p in seen.values():
         if p.requires_grad:

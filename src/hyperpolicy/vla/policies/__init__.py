@@ -3,6 +3,8 @@
 - ``hypervla/``: HyperVLA (hypernetwork -> per-episode specialist);
 - ``monolithic/``: the Octo-style monolithic VLA;
 - ``base/``: the base policy trained directly (no hypernetwork, no instruction);
+- ``hyperlora/``: HyperLoRA and its baselines MT-LoRA and ST-LoRA (LoRA adapters of a frozen pretrained
+  monolithic VLA: ``make_config("hyperlora", "cpu", base=DIR)``);
 - ``common.py``: the shared config fields, encoders, normalisation, policy API and checkpoints.
 """
 
@@ -14,10 +16,12 @@ from typing import Any
 from hyperpolicy.vla.encoders import TextEncoder
 from hyperpolicy.vla.policies.base import BaseConfig, BasePolicy
 from hyperpolicy.vla.policies.common import PRESET_NAMES, VLAConfig, VLAPolicy, read_pretrained_config
+from hyperpolicy.vla.policies.hyperlora import HyperLoRAPolicy, MTLoRAPolicy, STLoRAPolicy
 from hyperpolicy.vla.policies.hypervla import HyperVLAConfig, HyperVLAPolicy
 from hyperpolicy.vla.policies.monolithic import MonolithicConfig, MonolithicPolicy
 
-POLICIES: dict[str, type[VLAPolicy]] = {p.name: p for p in (HyperVLAPolicy, MonolithicPolicy, BasePolicy)}
+POLICIES: dict[str, type[VLAPolicy]] = {p.name: p for p in (HyperVLAPolicy, MonolithicPolicy, BasePolicy,
+                                                             HyperLoRAPolicy, MTLoRAPolicy, STLoRAPolicy)}
 """Policy name -> class; each class names its config class (``config_class``)."""
 
 
@@ -46,6 +50,7 @@ def load_policy(directory: str | os.PathLike, text_encoder: TextEncoder | None =
     return policy_class(kind).from_pretrained(directory, text_encoder)
 
 
-__all__ = ["POLICIES", "PRESET_NAMES", "BaseConfig", "BasePolicy", "HyperVLAConfig", "HyperVLAPolicy",
-           "MonolithicConfig", "MonolithicPolicy", "VLAConfig", "VLAPolicy", "load_policy", "make_config",
-           "make_policy", "policy_class"]
+__all__ = ["POLICIES", "PRESET_NAMES", "BaseConfig", "BasePolicy", "HyperLoRAPolicy", "HyperVLAConfig",
+           "HyperVLAPolicy", "MTLoRAPolicy", "MonolithicConfig", "MonolithicPolicy", "STLoRAPolicy", "VLAConfig",
+           "VLAPolicy",
+           "load_policy", "make_config", "make_policy", "policy_class"]
