@@ -7,11 +7,9 @@ import torch
 
 from hyperpolicy import keys
 from hyperpolicy.nn.diffusion import DDPMSchedule, sinusoidal_embedding
-from hyperpolicy.vla.policies import POLICIES, load_policy
+from hyperpolicy.vla.policies import load_policy
 
-from .test_policies import IMG, NO_AUG, make_batch, set_random_stats, tiny
-
-NAMES = sorted(POLICIES)
+from .test_policies import IMG, NAMES, NO_AUG, make_batch, set_random_stats, tiny
 
 
 def test_cosine_schedule_and_forward_process():

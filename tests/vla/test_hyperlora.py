@@ -400,6 +400,30 @@ def test_peft_round_trip_of_one_tasks_generated_adapters(tiny_text, base_dir, tm
         policy.export_peft(out, TASKS[1])
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_a_base_with_a_diffusion_head(name, tiny_text, tmp_path):
+    """The action head is the base's kind: a trainable copy of its diffusion MLP samples like the base at init."""
+    torch.manual_seed(0)
+    base = make_policy("monolithic", "cpu", text=tiny_text, head="diffusion", diffusion_steps=5, diffusion_hidden=32,
+                       diffusion_time_dim=8, **BASE_SIZES).eval()
+    folder = base.save_pretrained(tmp_path / "base")
+    policy = adapted(name, tiny_text, folder)
+    assert policy.config.head == "diffusion" and len(list(policy.head.parameters())) == 6
+    batch = make_batch()
+    torch.manual_seed(3)
+    ours = policy.eval().predict_action_chunk(batch)
+    torch.manual_seed(3)
+    assert torch.equal(ours, base.predict_action_chunk(batch))
+    loss, _ = policy.train()(batch)
+    loss.backward()
+    assert all(p.grad is not None for p in policy.head.parameters())
+    view = policy.eval().peft_view()  # (building it draws random numbers: before seeding)
+    torch.manual_seed(3)
+    view = view(batch)
+    torch.manual_seed(3)
+    assert torch.equal(view, base.predict_normalized(batch))
+
+
 # ---- learning ---------------------------------------------------------------------------------------------------
 
 
