@@ -238,6 +238,9 @@ def test_select_action_generates_once_per_instruction_and_episode(tiny_text, bas
         assert calls[before:] == ([2] if t == 0 else []), "one HN call for both instructions, at the first step only"
         torch.testing.assert_close(action, policy.predict_action_chunk(step)[:, 0], atol=1e-6, rtol=1e-5)
     assert policy.cached_instructions == list(TASKS)
+    before = len(calls)
+    policy.select_action(make_batch(B=3, instructions=[TASKS[0], "grab the puck", TASKS[1]]))  # a new one joins
+    assert calls[before:] == [1] and policy.cached_instructions == [*TASKS, "grab the puck"]
     policy.reset()
     assert policy.cached_instructions == []
     policy.select_action(make_batch(B=1, instructions=["grab the puck"]))
@@ -264,12 +267,15 @@ def test_mt_lora_rank_matches_hyperloras_trainable_parameters(tiny_text, base_di
     assert matched_rank(10, {"a": (100, 100)}) == 1
     # at the thesis' sizes (Octo-Small's 12 blocks of 384 / 1536, HyperLoRA's 2 x 128 HN, rank 4) the matched
     # rank is the thesis' 48 give or take the text encoder (MiniLM's 384-d tokens here)
-    octo = {f"transformer.layers.{i}.{fc}": ((384, 1536) if fc == "ff1" else (1536, 384))
-            for i in range(12) for fc in ("ff1", "ff2")}
-    c = HyperLoRAConfig()
-    hn = LoRAHyperNetwork(384, 32, octo, c.rank, c.hn_dim, c.hn_layers, c.hn_heads, c.hn_mlp)
-    thesis_rank = matched_rank(sum(p.numel() for p in hn.parameters()), octo)
-    assert 44 <= thesis_rank <= 52 and MTLoRAConfig().rank == 48
+    def matched(preset, blocks, d, mlp):
+        shapes = {f"transformer.layers.{i}.{fc}": ((d, mlp) if fc == "ff1" else (mlp, d))
+                  for i in range(blocks) for fc in ("ff1", "ff2")}
+        c = HyperLoRAConfig.preset(preset)
+        hn = LoRAHyperNetwork(384, 32, shapes, c.rank, c.hn_dim, c.hn_layers, c.hn_heads, c.hn_mlp)
+        return matched_rank(sum(p.numel() for p in hn.parameters()), shapes)
+
+    assert 44 <= matched("thesis", 12, 384, 1536) <= 52 and MTLoRAConfig.preset("thesis").rank == 48
+    assert matched("cpu", 4, 128, 512) == MTLoRAConfig.preset("cpu").rank  # the monolithic cpu preset's sizes
 
 
 def test_adapter_memory_st_lora_grows_linearly_the_others_stay_constant(tiny_text, base_dir):

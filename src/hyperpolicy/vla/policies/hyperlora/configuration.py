@@ -130,8 +130,9 @@ class MTLoRAConfig(LoRAAdaptConfig):
 
     @classmethod
     def presets(cls) -> dict[str, dict[str, Any]]:
-        # cpu: matched_rank for HyperLoRA's cpu HN on the monolithic cpu base (4 x 128, MLP 512) with MiniLM
-        return {"thesis": {}, "cpu": {"rank": 16}}
+        # cpu: matched_rank for HyperLoRA's cpu HN (427k parameters) on the monolithic cpu base (4 x 128, MLP 512)
+        # with MiniLM's 384-d tokens; thesis: 48 (matched_rank gives 50 for Octo-Small's sizes with MiniLM)
+        return {"thesis": {}, "cpu": {"rank": 83}}
 
 
 @dataclass(frozen=True)

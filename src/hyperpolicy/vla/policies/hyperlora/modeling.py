@@ -139,12 +139,6 @@ class HyperLoRAPolicy(AdaptedVLA):
         super().reset()
         self._cache.clear()
 
-    def train(self, mode: bool = True) -> HyperLoRAPolicy:
-        super().train(mode)
-        if hasattr(self, "_cache"):
-            self._cache.clear()  # adapters of weights that are about to change
-        return self
-
     def adapter_bytes(self, num_tasks: int) -> int:
         """The hypernetwork's bytes: one network serves every task (constant in ``num_tasks``)."""
         self.check_num_tasks(num_tasks)
