@@ -98,6 +98,28 @@ def test_every_registered_policy_is_tested():
 # ---- the hook in the TargetTransformer ------------------------------------------------------------------------
 
 
+def reference_forward(tf, x, params, key_padding_mask, attn_mask):
+    """TargetTransformer.forward as it was before the LoRA hook (op for op): the hook must not change it."""
+    import math
+
+    from hyperpolicy.nn.functional import _layer_norm, _linear
+
+    N, L, D = x.shape
+    h, dh = tf.n_heads, D // tf.n_heads
+    blocked = key_padding_mask[:, None, None, :] | attn_mask[None, None]
+    for i in range(tf.n_layers):
+        q = f"layers.{i}"
+        y = _layer_norm(x, params[f"{q}.ln1.weight"], params[f"{q}.ln1.bias"])
+        qkv = _linear(y, params[f"{q}.qkv.weight"], params[f"{q}.qkv.bias"]).view(N, L, 3, h, dh).permute(2, 0, 3, 1, 4)
+        scores = (qkv[0] @ qkv[1].transpose(-1, -2) / math.sqrt(dh)).masked_fill(blocked, float("-inf"))
+        att = (scores.softmax(-1) @ qkv[2]).transpose(1, 2).reshape(N, L, D)
+        x = x + _linear(att, params[f"{q}.out.weight"], params[f"{q}.out.bias"])
+        y = _layer_norm(x, params[f"{q}.ln2.weight"], params[f"{q}.ln2.bias"])
+        y = tf.act(_linear(y, params[f"{q}.ff1.weight"], params[f"{q}.ff1.bias"]))
+        x = x + _linear(y, params[f"{q}.ff2.weight"], params[f"{q}.ff2.bias"])
+    return _layer_norm(x, params["ln.weight"], params["ln.bias"])
+
+
 def test_target_transformer_lora_and_module_view():
     torch.manual_seed(0)
     tf = TargetTransformer(8, 2, 2, 16)
@@ -106,6 +128,7 @@ def test_target_transformer_lora_and_module_view():
     mask = torch.rand(5, 5) > 0.7
     mask.fill_diagonal_(False)
     out = tf(x, params, pad, mask)
+    assert torch.equal(out, reference_forward(tf, x, params, pad, mask))
     view = tf.to_module(params)
     assert [n for n, m in view.named_modules() if type(m) is torch.nn.Linear][:4] == \
         ["layers.0.qkv", "layers.0.out", "layers.0.ff1", "layers.0.ff2"]

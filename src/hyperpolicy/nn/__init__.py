@@ -3,7 +3,8 @@
 - :mod:`hyperpolicy.nn.hyper`: ``HyperHead``, the one hypernetwork output head (generation,
   Bias-HyperInit, 1/sqrt(d) context normalisation, heads shared across chunks).
 - :mod:`hyperpolicy.nn.functional`: target layers that run on generated parameters (``TargetMLP``,
-  ``LimbLinear``, ``TargetTransformer``: hypnettorch's ``param_shapes`` + ``forward(x, params)``),
+  ``LimbLinear``, ``TargetTransformer``: hypnettorch's ``param_shapes`` + ``forward(x, params)``; the
+  Transformer also takes LoRA adapters (``lora=``) and has an ``nn.Linear`` module view, ``to_module``),
   ``DirectParams`` (the same tensors trained directly) and ``group_by_robot``.
 - :mod:`hyperpolicy.nn.diffusion`: DDPM maths (cosine schedule, forward process, ancestral sampling) for
   diffusion action heads.
