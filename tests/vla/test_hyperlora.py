@@ -366,8 +366,13 @@ def test_a_missing_or_different_base_folder_is_a_clear_error(tiny_text, base_dir
 def test_bad_adapters_targets_ranks_and_fields_are_clear_errors(tiny_text, base_dir):
     policy = adapted("mt-lora", tiny_text, base_dir)
     good = policy.task_adapters(TASKS[0])
-    with pytest.raises(ValueError, match=re.escape("'layers.0.ff1': lora_A has shape (4, 32), expected (4, 16)")):
+    with pytest.raises(ValueError, match=re.escape(
+            "LoRA layer 'transformer.layers.0.ff1': lora_A has shape (4, 32), expected (4, 16)")):
         policy.check_adapters({**good, "transformer.layers.0.ff1": (torch.zeros(4, 32), torch.zeros(32, 4))})
+    with pytest.raises(ValueError, match=re.escape("'transformer.layers.1.ff2': lora_B has shape (4, 16, 2), "
+                                                   "expected ('B', 16, 4)")):
+        policy.adapted_readout(make_batch(), {**good, "transformer.layers.1.ff2": (torch.zeros(4, 4, 32),
+                                                                                   torch.zeros(4, 16, 2))})
     not_target = "LoRA adapters for ['transformer.layers.{}']: not target layers"
     with pytest.raises(ValueError, match=re.escape(not_target.format("7.ff1"))):
         policy.check_adapters({"transformer.layers.7.ff1": good["transformer.layers.0.ff1"]})

@@ -31,7 +31,7 @@ from safetensors.torch import save_file
 from torch import nn
 
 from hyperpolicy.nn import DirectParams
-from hyperpolicy.nn.lora import ParameterReport, parameter_report
+from hyperpolicy.nn.lora import ParameterReport, check_adapter_shapes, parameter_report
 from hyperpolicy.nn.peft_format import export_peft
 from hyperpolicy.runs.errors import CheckpointError
 from hyperpolicy.utils.config import config_from_dict
@@ -130,7 +130,9 @@ class AdaptedVLA(VLAPolicy):
         if unknown:
             raise ValueError(f"LoRA adapters for {unknown}: not target layers of this policy; its targets are "
                              f"{list(self.targets)[:8]}{' ...' if len(self.targets) > 8 else ''}")
-        self.base.transformer.check_lora({p[len(TRANSFORMER):]: ab for p, ab in adapters.items()})
+        for p, (a, b) in adapters.items():
+            i, o = self.targets[p]
+            check_adapter_shapes(p, i, o, self.config.rank, a, b, batched=a.dim() == 3)
 
     # --- the adapted forward ---------------------------------------------------------------------------
 
@@ -146,9 +148,7 @@ class AdaptedVLA(VLAPolicy):
                         ) -> torch.Tensor:
         """The base's readout (B, d) with ``adapters`` on its Transformer; images augmented by this policy's
         augmentation in training (the base itself stays in eval mode)."""
-        unknown = sorted(set(adapters) - set(self.targets))
-        if unknown:
-            raise ValueError(f"LoRA adapters for {unknown}: not target layers of this policy")
+        self.check_adapters(adapters)
         batch = {**batch, self.config.image_key: self.images(batch)}
         lora = {p[len(TRANSFORMER):]: ab for p, ab in adapters.items()}
         z, _ = self.base.embed(batch, lora=lora, lora_scale=self.scale)
