@@ -29,3 +29,20 @@ def test_a_new_run_still_needs_policy_and_robots(tmp_path, capsys):
     assert main(["train", "--policy", "mlp", "--out", str(tmp_path / "r")]) == 2
     assert "--robots is required (unless --resume)" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_update_threads_rule(monkeypatch):
+    """The PPO update's torch threads: --threads, else $OMP_NUM_THREADS, else 1 (docs/design.md, "Threads and
+    workers": 2 threads collapse when another job shares the cores)."""
+    from types import SimpleNamespace
+
+    from hyperpolicy.cli.train import update_threads
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    assert update_threads(SimpleNamespace(threads=None)) == 1
+    assert update_threads(SimpleNamespace(threads=2)) == 2
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert update_threads(SimpleNamespace(threads=None)) == 3
+    assert update_threads(SimpleNamespace(threads=1)) == 1
+    monkeypatch.setenv("OMP_NUM_THREADS", "auto")
+    assert update_threads(SimpleNamespace(threads=None)) == 1

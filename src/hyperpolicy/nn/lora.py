@@ -28,16 +28,17 @@ from __future__ import annotations
 import contextlib
 import math
 import re
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-MLP_PATTERN = r"(?:.*\.)?(?:blocks|layers)\.\d+\.(?:mlp\.fc[12]|ff\.[02])"
+MLP_PATTERN = r"(?:.*\.)?(?:blocks|layers)\.\d+\.(?:mlp\.fc[12]|ff\.[02]|ff[12])"
 """Module names of the two MLP layers of every Transformer block: ``blocks.{i}.mlp.fc1/fc2`` (timm / Octo
-naming) and ``layers.{i}.ff.0/ff.2`` (:class:`hyperpolicy.nn.transformer.TransformerEncoder`), under any
+naming), ``layers.{i}.ff.0/ff.2`` (:class:`hyperpolicy.nn.transformer.TransformerEncoder`) and
+``layers.{i}.ff1/ff2`` (:class:`hyperpolicy.nn.functional.TargetTransformer` and its module view), under any
 prefix."""
 
 
@@ -359,12 +360,14 @@ class ParameterReport:
                 f"LoRA adapters {self.adapters:,}){'; ' + parts if parts else ''}")
 
 
-def parameter_report(model: nn.Module) -> ParameterReport:
-    """Count the model's parameters (shared tensors once)."""
+def parameter_report(model: nn.Module, adapters: Iterable[nn.Parameter] = ()) -> ParameterReport:
+    """Count the model's parameters (shared tensors once). ``adapters``: parameters that count as LoRA adapters
+    besides those of its ``LoRALinear`` layers (static adapters held outside such layers)."""
     seen: dict[int, tuple[str, nn.Parameter]] = {}
     for name, p in model.named_parameters():
         seen.setdefault(id(p), (name, p))
     adapter_ids = {id(p) for m in lora_layers(model).values() if m.has_static for p in (m.lora_A, m.lora_B)}
+    adapter_ids |= {id(p) for p in adapters}
     by_module: dict[str, int] = {}
     for name, p in seen.values():
         if p.requires_grad:
