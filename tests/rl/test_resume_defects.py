@@ -249,3 +249,16 @@ def test_save_sets_aside_a_corrupt_checkpoint_of_the_same_name_and_refuses_an_in
     assert load_checkpoint(tmp_path)["state"]["epoch"] == 1
     assert (tmp_path / "checkpoints" / ".set-aside-epoch_00001").is_dir()
     assert RunDir(tmp_path).checkpoint_names() == ["epoch_00001"]
+
+
+def test_pack_run_of_an_unfinished_run_is_a_finished_teacher(robot, tmp_path):
+    """A run still training (2 iterations planned, 1 done) packs as finished at that checkpoint: its budget is
+    the steps done, the checkpoint is marked done (reused, not trained on), the source's budget is recorded."""
+    cfg = tiny([robot], iterations=2)
+    run = train(cfg, tmp_path / "run", log=quiet, max_iterations=1)
+    assert not RunDir(run).is_complete()
+    packed = pack_run(run, tmp_path / "packed")
+    assert RunDir(packed).is_complete()
+    saved, _ = load_train_config(packed)
+    assert saved.ppo.total_steps == cfg.ppo.batch_size == RunDir(packed).last_state()["global_step"]
+    assert json.loads((packed / "training_summary.json").read_text())["source_total_steps"] == cfg.ppo.total_steps

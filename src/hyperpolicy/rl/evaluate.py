@@ -91,7 +91,11 @@ def pack_run(run: str | Path, out: str | Path, command: str | None = None) -> Pa
     the last checkpoint without optimizer state (``load_run`` works on it; ``--resume`` continues it with a
     fresh optimizer), ``training_summary.json`` (iterations, steps, first/last training return, the
     producing command, the training robots' morphology hashes) and copies of the training robots in
-    ``robots/``, which ``config.json`` names relative to the run. Written atomically."""
+    ``robots/``, which ``config.json`` names relative to the run. Written atomically.
+
+    The packed run is finished at the packed checkpoint: an unfinished source (a run still training) gets its
+    budget ``ppo.total_steps`` set to the steps done and its checkpoint marked done, so that it is reused as a
+    finished teacher; ``train --resume --total-steps N`` trains it on (the summary keeps the source's budget)."""
     src, out = RunDir(run), Path(out)
     ckpt = load_checkpoint(src.path)
     loaded = load_run(src.path, ckpt["path"].name)
@@ -108,13 +112,18 @@ def pack_run(run: str | Path, out: str | Path, command: str | None = None) -> Pa
                "best_mean_return": max((r.get("mean_return") or float("-inf")) for r in rows),
                "steps_per_s": float(np.mean([r["steps_per_s"] for r in rows])),
                "robots": {Path(f).stem: morphology_hash(load_robot(f)) for f in loaded.config.robots}}
+    state = dict(ckpt["state"])
+    summary["source_total_steps"] = loaded.config.ppo.total_steps
     with atomic_dir(out) as tmp:
         dst = RunDir(tmp)
         raw = src.read_config()
         kind = raw.pop("kind", KIND)
+        if not state.get("done"):  # finished where it was packed (see above)
+            raw["ppo"] = {**raw["ppo"], "total_steps": int(state["global_step"])}
+            state["done"] = True
         dst.write_config(kind, {**raw, "robots": dst.store_robots(loaded.config.robots)})
         shutil.copyfile(src.context_bounds_path, dst.context_bounds_path)
-        save_checkpoint(tmp, ckpt["path"].name, loaded.policy, None, ckpt["extra"], ckpt["state"], keep=1)
+        save_checkpoint(tmp, ckpt["path"].name, loaded.policy, None, ckpt["extra"], state, keep=1)
         atomic_write_json(tmp / "training_summary.json", summary)
         shutil.copyfile(src.metrics_path, dst.metrics_path)
     return out
