@@ -1,4 +1,4 @@
-"""``hyperpolicy bench``: benchmarks (``env``, ``data``, ``modumorph``, ``hyperdistill``, ``ppo``).
+"""``hyperpolicy bench``: benchmarks (``env``, ``data``, ``modumorph``, ``hyperdistill``, ``ppo``, ``hypervla``).
 
 Each benchmark module under :mod:`hyperpolicy.bench` adds its own subcommand with
 ``register(bench_subparsers)``.
@@ -9,7 +9,7 @@ from __future__ import annotations
 import importlib
 
 BENCH_MODULES = ("hyperpolicy.bench.env", "hyperpolicy.bench.data", "hyperpolicy.bench.modumorph",
-                 "hyperpolicy.bench.hyperdistill", "hyperpolicy.bench.ppo")
+                 "hyperpolicy.bench.hyperdistill", "hyperpolicy.bench.ppo", "hyperpolicy.bench.hypervla")
 
 
 def register(subparsers) -> None:

@@ -1,0 +1,97 @@
+"""``hyperpolicy bench hypervla`` end to end at a tiny budget: what it writes, how a rerun reuses every step, and
+the refusal of a work folder made with other settings."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hyperpolicy.bench.hypervla import METHODS
+from hyperpolicy.cli import main
+from vla.tiny_models import make_tiny_bert
+from vla.vla_data import TINY, gl_unavailable_reason
+
+SIZE = 16
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory):
+    reason = gl_unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"no offscreen OpenGL backend: {reason}")
+    tmp = tmp_path_factory.mktemp("bench_hypervla")
+    text = make_tiny_bert(tmp / "tiny_bert")
+    overrides = {"all": {"text_encoder": str(text)}, **{m: {**TINY[m], "cnn_channels": [8, 16]} for m in METHODS}}
+    argv = ["bench", "hypervla", "--tasks", "reach-v3,button-press-topdown-v3", "--episodes-per-task", "2",
+            "--image-size", str(SIZE), "--steps", "3", "--batch-size", "4", "--eval-episodes", "1",
+            "--eval-max-steps", "15", "--workers", "1", "--policy-overrides", json.dumps(overrides),
+            "--work", str(tmp / "work"), "--docs", str(tmp / "docs"), "--json", str(tmp / "out.json"),
+            "--no-progress"]
+    assert main(argv) == 0
+    return tmp, argv, json.loads((tmp / "out.json").read_text())
+
+
+def test_it_writes_json_markdown_and_plot_with_every_method(bench):
+    tmp, _, payload = bench
+    tasks = ["reach-v3", "button-press-topdown-v3"]
+    assert payload["settings"]["tasks"] == tasks and payload["machine"]["cpu"]
+    assert payload["command"].startswith("hyperpolicy bench hypervla --work")
+    md = (tmp / "docs" / "hypervla.md").read_text()
+    assert payload["command"] in md
+    for m in METHODS:
+        r = payload["methods"][m]
+        (seed,) = r["seeds"].values()
+        assert seed["steps"] == 3 and seed["config"]["steps"] == 3 and seed["config"]["policy"] == m
+        assert seed["config"]["policy_config"]["image_size"] == SIZE and seed["train_seconds"] > 0
+        assert set(r["success"]) == set(tasks) and all(0.0 <= v <= 1.0 for v in r["success"].values())
+        assert 0.0 <= r["mean_success"] <= 1.0
+        assert r["mean_success_precise"] == r["success"]["reach-v3"]  # reach is a precise-position task
+        c = r["cost"]
+        assert c["trainable_params"] > 0 and c["step_params"] > 0 and c["step_flops"] > 0
+        assert c["hn_calls_per_episode"] == (1 if m == "hypervla" else 0)
+        assert f"**{r['mean_success']:.2f}**" in md
+    hv, mono = payload["methods"]["hypervla"]["cost"], payload["methods"]["monolithic"]["cost"]
+    # the specialist runs the vision encoder and the generated head only: fewer parameters than the HN holds
+    assert hv["step_params"] < hv["trainable_params"] and hv["generated_params"] > 0
+    assert mono["step_params"] == mono["trainable_params"]
+    assert "1 (generates" in md
+    assert (tmp / "docs" / "hypervla.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((tmp / "docs" / "hypervla.json").read_text()) == payload
+
+
+def test_a_second_invocation_reuses_data_runs_and_evaluations(bench, capsys):
+    tmp, argv, payload = bench
+    runs = tmp / "work" / "runs"
+    before = {p: p.stat().st_mtime_ns for p in runs.rglob("*") if p.is_file()}
+    capsys.readouterr()
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "demonstrations already collected" in out
+    for m in METHODS:
+        assert f"{runs / f'{m}_s0'}: already trained (3 steps), reusing it" in out
+        assert f"{m}_s0.json: already evaluated, reusing it" in out
+    assert {p: p.stat().st_mtime_ns for p in runs.rglob("*") if p.is_file()} == before
+    again = json.loads((tmp / "out.json").read_text())
+    for m in METHODS:
+        assert again["methods"][m]["success"] == payload["methods"][m]["success"]
+        assert again["methods"][m]["seeds"]["0"]["train_seconds"] == payload["methods"][m]["seeds"]["0"]["train_seconds"]
+
+
+def test_a_work_folder_made_with_other_settings_is_refused_naming_the_file_and_fields(bench, capsys):
+    tmp, argv, _ = bench
+    changed = list(argv)
+    changed[changed.index("--image-size") + 1] = "24"
+    changed[changed.index("--steps") + 1] = "5"
+    capsys.readouterr()
+    assert main(changed) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and str(tmp / "work" / "settings.json") in err
+    assert "image_size: 16 there, 24 now" in err and "steps: 3 there, 5 now" in err
+
+
+def test_bad_policy_overrides_are_refused(tmp_path, capsys):
+    assert main(["bench", "hypervla", "--work", str(tmp_path / "w"), "--policy-overrides", '{"hypervla": 3}']) == 2
+    assert main(["bench", "hypervla", "--work", str(tmp_path / "w"), "--policy-overrides", '{"octo": {}}']) == 2
+    err = capsys.readouterr().err
+    assert "--policy-overrides" in err and "'octo'" in err and not (tmp_path / "w").exists()
