@@ -75,7 +75,8 @@ def test_a_second_invocation_reuses_data_runs_and_evaluations(bench, capsys):
     again = json.loads((tmp / "out.json").read_text())
     for m in METHODS:
         assert again["methods"][m]["success"] == payload["methods"][m]["success"]
-        assert again["methods"][m]["seeds"]["0"]["train_seconds"] == payload["methods"][m]["seeds"]["0"]["train_seconds"]
+        first, second = payload["methods"][m]["seeds"]["0"], again["methods"][m]["seeds"]["0"]
+        assert second["train_seconds"] == first["train_seconds"]  # nothing trained this time
 
 
 def test_a_work_folder_made_with_other_settings_is_refused_naming_the_file_and_fields(bench, capsys):

@@ -275,7 +275,7 @@ def run(args) -> int:
             print(f"[bench] {name}: mean success {ev['mean_success']:.2f} (" +
                   ", ".join(f"{t} {r['success']:.2f}" for t, r in ev["tasks"].items()) + ")")
     # ---- REPORT
-    for method, res in results.items():
+    for res in results.values():
         seeds = list(res["seeds"].values())
         res["success"] = {t: float(np.mean([s["success"][t] for s in seeds])) for t in tasks}
         res["mean_success"] = float(np.mean([s["mean_success"] for s in seeds]))
