@@ -96,3 +96,24 @@ def test_bad_policy_overrides_are_refused(tmp_path, capsys):
     assert main(["bench", "hypervla", "--work", str(tmp_path / "w"), "--policy-overrides", '{"octo": {}}']) == 2
     err = capsys.readouterr().err
     assert "--policy-overrides" in err and "'octo'" in err and not (tmp_path / "w").exists()
+
+
+def test_an_interrupted_run_is_resumed_to_its_budget(bench, tmp_path, capsys):
+    from argparse import Namespace
+
+    from hyperpolicy.bench.hypervla import parse_overrides, train_or_resume
+    from hyperpolicy.runs import RunDir
+    from hyperpolicy.vla.train import VLATrainConfig, train
+
+    tmp, argv, _ = bench
+    data = tmp / "work" / "demos"
+    overrides = parse_overrides(argv[argv.index("--policy-overrides") + 1], ["base"])["base"]
+    args = Namespace(steps=3, batch_size=4, no_progress=True)
+    cfg = VLATrainConfig.preset_config("cpu", data=str(data), policy="base", policy_overrides=overrides, steps=3,
+                                       batch_size=4, warmup_steps=1, checkpoint_every=1, progress=False)
+    train(cfg, tmp_path / "base", max_steps=1, log=lambda s: None)  # stopped after 1 of 3 steps
+    assert RunDir(tmp_path / "base").last_state()["step"] == 1
+    capsys.readouterr()
+    _, seconds = train_or_resume("base", data, overrides, 0, args, tmp_path / "base", None)
+    assert "resuming at step 1" in capsys.readouterr().out and seconds > 0
+    assert RunDir(tmp_path / "base").is_complete() and RunDir(tmp_path / "base").last_state()["step"] == 3

@@ -23,6 +23,7 @@ the issue's 164 s) and 3 x 50 evaluation episodes (~10 min, two env workers) fit
 from __future__ import annotations
 
 import json
+import shlex
 import shutil
 import time
 from datetime import UTC, datetime
@@ -204,7 +205,11 @@ def evaluate(run_dir: Path, args, tasks: tuple[str, ...], work: Path, text) -> d
                         max_episode_steps=args.eval_max_steps, progress=not args.no_progress)
     run = load_vla_run(run_dir, text=text)
     cache = work / "eval" / f"{run_dir.name}.json"
-    key = {"eval": cfg.to_dict() | {"progress": None, "workers": None}, "step": run.step}
+    from hyperpolicy.runs import RunDir
+
+    ckpt = RunDir(run_dir).last_checkpoint()  # a run trained anew (same step count) is evaluated anew
+    key = {"eval": cfg.to_dict() | {"progress": None, "workers": None}, "step": run.step,
+           "checkpoint": [ckpt.name, ckpt.stat().st_mtime_ns] if ckpt is not None else None}
     if cache.exists():
         try:
             saved = json.loads(cache.read_text())
@@ -285,9 +290,7 @@ def run(args) -> int:
             res[f"mean_success_{group}"] = float(np.mean([res["success"][t] for t in members])) if members else None
         res["cost"] = seeds[0]["cost"]
     payload = {
-        "command": "hyperpolicy bench hypervla " + " ".join(
-            f"--{k.replace('_', '-')} {json.dumps(v) if isinstance(v, str) and ' ' in v else v}"
-            for k, v in vars(args).items() if k not in ("func", "command", "bench") and v not in (None, False)),
+        "command": command_line(args),
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": end_machine_record(machine),
         "settings": {"tasks": list(tasks), "episodes_per_task": args.episodes_per_task, "image_size": args.image_size,
@@ -309,6 +312,18 @@ def run(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------- the report
+
+
+def command_line(args) -> str:
+    """The invocation, every option spelled out (flags that are off and options left unset omitted)."""
+    parts = ["hyperpolicy", "bench", "hypervla"]
+    for k, v in vars(args).items():
+        if k in ("func", "command", "bench") or v is None or v is False:
+            continue
+        parts.append(f"--{k.replace('_', '-')}")
+        if v is not True:
+            parts.append(shlex.quote(str(v)))
+    return " ".join(parts)
 
 
 def _count(n: int | None) -> str:
