@@ -23,7 +23,7 @@ def bench(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bench_hypervla")
     text = make_tiny_bert(tmp / "tiny_bert")
     overrides = {"all": {"text_encoder": str(text)}, **{m: {**TINY[m], "cnn_channels": [8, 16]} for m in METHODS}}
-    argv = ["bench", "hypervla", "--tasks", "reach-v3,button-press-topdown-v3", "--episodes-per-task", "2",
+    argv = ["bench", "hypervla", "--tasks", "reach-v3", "--episodes-per-task", "2",
             "--image-size", str(SIZE), "--steps", "3", "--batch-size", "4", "--eval-episodes", "1",
             "--eval-max-steps", "15", "--workers", "1", "--policy-overrides", json.dumps(overrides),
             "--work", str(tmp / "work"), "--docs", str(tmp / "docs"), "--json", str(tmp / "out.json"),
@@ -34,7 +34,7 @@ def bench(tmp_path_factory):
 
 def test_it_writes_json_markdown_and_plot_with_every_method(bench):
     tmp, _, payload = bench
-    tasks = ["reach-v3", "button-press-topdown-v3"]
+    tasks = ["reach-v3"]  # one task: every Meta-World env takes ~4 s to make here
     assert payload["settings"]["tasks"] == tasks and payload["machine"]["cpu"]
     assert payload["command"].startswith("hyperpolicy bench hypervla --work")
     md = (tmp / "docs" / "hypervla.md").read_text()
@@ -47,6 +47,7 @@ def test_it_writes_json_markdown_and_plot_with_every_method(bench):
         assert set(r["success"]) == set(tasks) and all(0.0 <= v <= 1.0 for v in r["success"].values())
         assert 0.0 <= r["mean_success"] <= 1.0
         assert r["mean_success_precise"] == r["success"]["reach-v3"]  # reach is a precise-position task
+        assert r["mean_success_large_object"] is None
         c = r["cost"]
         assert c["trainable_params"] > 0 and c["step_params"] > 0 and c["step_flops"] > 0
         assert c["hn_calls_per_episode"] == (1 if m == "hypervla" else 0)
@@ -94,8 +95,11 @@ def test_a_work_folder_made_with_other_settings_is_refused_naming_the_file_and_f
 def test_bad_policy_overrides_are_refused(tmp_path, capsys):
     assert main(["bench", "hypervla", "--work", str(tmp_path / "w"), "--policy-overrides", '{"hypervla": 3}']) == 2
     assert main(["bench", "hypervla", "--work", str(tmp_path / "w"), "--policy-overrides", '{"octo": {}}']) == 2
+    assert main(["bench", "hypervla", "--work", str(tmp_path / "w"), "--policy-overrides",
+                 '{"all": {"no_such_field": 1}}']) == 2
     err = capsys.readouterr().err
-    assert "--policy-overrides" in err and "'octo'" in err and not (tmp_path / "w").exists()
+    assert "--policy-overrides" in err and "'octo'" in err and "no_such_field" in err
+    assert "Traceback" not in err and not (tmp_path / "w").exists()
 
 
 def test_an_interrupted_run_is_resumed_to_its_budget(bench, tmp_path, capsys):

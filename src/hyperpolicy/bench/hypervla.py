@@ -89,7 +89,15 @@ def parse_overrides(text: str | None, methods: list[str]) -> dict[str, dict[str,
     unknown = sorted(set(raw) - {"all", *METHODS})
     if unknown:
         raise ValueError(f"--policy-overrides: unknown key(s) {unknown}; expected 'all' or one of {list(METHODS)}")
-    return {m: {**raw.get("all", {}), **raw.get(m, {})} for m in methods}
+    out = {m: {**raw.get("all", {}), **raw.get(m, {})} for m in methods}
+    from hyperpolicy.vla.policies import make_config
+
+    for m, fields in out.items():  # checked before WORK/settings.json records them
+        try:
+            make_config(m, "cpu", **fields)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"--policy-overrides: {m}: {e}") from None
+    return out
 
 
 def check_settings(work: Path, settings: dict[str, Any]) -> None:
