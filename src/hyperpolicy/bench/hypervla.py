@@ -271,9 +271,14 @@ def run(args) -> int:
             text = texts.get(text_name) if method != "base" else None
             if method != "base" and text is None:
                 text = texts[text_name] = TextEncoder(text_name)
-            run_dir, seconds = train_or_resume(method, data, overrides[method], seed, args, work / "runs" / name, text)
-            timings[name] = timings.get(name, 0.0) + seconds
-            atomic_write_json(timings_path, timings)
+            run_dir = work / "runs" / name
+            reused, t0 = RunDir(run_dir).is_complete(), time.perf_counter()
+            try:
+                train_or_resume(method, data, overrides[method], seed, args, run_dir, text)
+            finally:  # an interrupted call's training time counts too (the run resumes from its checkpoint)
+                if not reused:
+                    timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
+                    atomic_write_json(timings_path, timings)
             # ---- EVAL
             ev = evaluate(run_dir, args, tasks, work, text)
             rd = RunDir(run_dir)
