@@ -1,0 +1,78 @@
+"""The universal teacher against issue 10's targets: deterministic returns on its 12 generated training robots and
+on 6 held-out robots of unseen topology, each against the no-torque robot, plus its learning curve.
+
+    python scripts/measurements/teacher_report.py --run src/hyperpolicy/assets/teacher_flat_metamorph_star \
+        --work runs/teacher_report --docs docs/results     # writes teacher.{json,md} and teacher_curve.png
+
+Targets (issue 10, section 4): training robots >= 50x the zero-action return and >= 500; held-out >= 10x.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "src"))
+
+from hyperpolicy.analysis.curves import plot_curves  # noqa: E402
+from hyperpolicy.distill.pipeline import check_teacher_robots, train_test_sets  # noqa: E402
+from hyperpolicy.rl.evaluate import evaluate_policy, load_run  # noqa: E402
+from hyperpolicy.runs import run_episodes, zero_action  # noqa: E402
+from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", required=True)
+    ap.add_argument("--work", default="runs/teacher_report")
+    ap.add_argument("--docs", default=str(ROOT / "docs/results"))
+    ap.add_argument("--episodes", type=int, default=3)
+    args = ap.parse_args()
+    machine = start_machine_record()
+    run = load_run(args.run)
+    sets = train_test_sets(args.work, 12, 6)
+    check_teacher_robots(args.run, sets["train"])
+    rows = {}
+    for name, files in sets.items():
+        teacher = evaluate_policy(run, list(files), episodes=args.episodes, deterministic=True)
+        zero = run_episodes(zero_action, list(files), run.task, run.task_overrides, args.episodes)
+        rows[name] = {"teacher": teacher, "zero_action": zero,
+                      "ratio": teacher["mean_return"] / zero["mean_return"]}
+    machine = end_machine_record(machine)
+    docs = Path(args.docs)
+    docs.mkdir(parents=True, exist_ok=True)
+    summary_path = Path(args.run) / "training_summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    cmd = "python scripts/measurements/teacher_report.py " + " ".join(sys.argv[1:])
+    plot_curves({"MetaMorph* (cpu), 12 generated robots": [Path(args.run)]}, docs / "teacher_curve.png")
+    (docs / "teacher.json").write_text(json.dumps({"command": cmd, "machine": machine, "training": summary,
+                                                   "iteration": run.step, "results": rows}, indent=1))
+    targets = {"train": (50, 500), "test": (10, None)}
+    lines = ["# The universal teacher (issue 10, section 4)", "",
+             f"Produced by `{cmd}`.", "", machine_markdown(machine), "",
+             f"Teacher: `{args.run}`, {summary.get('policy', run.config.policy)} at iteration {run.step} "
+             f"({summary.get('global_steps', '?'):,} env steps); trained by `{summary.get('command')}`.",
+             f"Deterministic returns, {args.episodes} episodes per robot (episode length "
+             f"{run.task_overrides.get('episode_length', 1000)}), against the same robots applying no torque.", "",
+             "| robots | teacher | zero action | ratio | target ratio | target return | met |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | --- |"]
+    for name, r in rows.items():
+        want_ratio, want_abs = targets[name]
+        met = r["ratio"] >= want_ratio and (want_abs is None or r["teacher"]["mean_return"] >= want_abs)
+        label = {"train": "12 training robots", "test": "6 held-out robots (unseen topology)"}[name]
+        lines.append(f"| {label} | {r['teacher']['mean_return']:.1f} | {r['zero_action']['mean_return']:.1f} | "
+                     f"{r['ratio']:.2f} | >= {want_ratio} | {'>= ' + str(want_abs) if want_abs else '-'} | "
+                     f"{'yes' if met else 'no'} |")
+    lengths = ", ".join(f"{name} {r['teacher']['mean_length']:.0f} / {r['zero_action']['mean_length']:.0f}"
+                        for name, r in rows.items())
+    lines += ["", f"Mean episode length (teacher / zero action): {lengths}.", "",
+              "![learning curve](teacher_curve.png)", ""]
+    (docs / "teacher.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":  # spawn-started env workers need the guard
+    main()
