@@ -60,7 +60,8 @@ def test_hn_rl_generation_is_counted():
     policy = build_policy("hyperdistill", cfg)
     obs = _obs(cfg.max_limbs)
     net = policy.actor
-    expected = measured_flops(lambda: net.generate(obs[OBS_CONTEXT], obs[OBS_LIMB_MASK]))
+    with padded_tokens():  # costs count every max_limbs token, as the thesis does
+        expected = measured_flops(lambda: net.generate(obs[OBS_CONTEXT], obs[OBS_LIMB_MASK]))
     cost = policy_cost(policy, obs)
     assert cost["generation_flops"] == expected > 0
     assert cost["step_flops"] == base_mlp_flops(cfg)

@@ -162,8 +162,13 @@ def test_every_family_states_its_traits():
     assert ppo_overrides("mlp", "thesis") == ppo_overrides("multi_robot_mlp") == {"target_kl": None}
     # the single-robot MLP's cpu preset: constant LR and no value clipping (docs/design.md, PPO sample efficiency)
     assert ppo_overrides("mlp") == {"target_kl": None, "cosine": False, "value_clip": None}
-    for name in ("metamorph", "metamorph_star", "modumorph", "hyperdistill"):
-        assert ppo_overrides(name) == ppo_overrides(name, "thesis") == {}
+    # the Transformers' cpu preset: constant LR and no value clipping too (docs/design.md); thesis unchanged
+    for name in ("metamorph", "metamorph_star", "modumorph"):
+        assert ppo_overrides(name) == {"cosine": False, "value_clip": None}
+        assert ppo_overrides(name, "thesis") == {}
+    assert make_policy_config("metamorph_star", "cpu").actor_out_scale == 0.01
+    assert make_policy_config("modumorph", "thesis").actor_out_scale is None
+    assert ppo_overrides("hyperdistill") == ppo_overrides("hyperdistill", "thesis") == {}
     with pytest.raises(ValueError, match="unknown preset 'huge'"):
         ppo_overrides("mlp", "huge")
     with pytest.raises(ValueError, match="unknown policy 'nope'"):

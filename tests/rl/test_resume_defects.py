@@ -213,8 +213,9 @@ def test_the_shipped_teacher_resolves_its_robots_and_resumes(tmp_path, capsys):
     assert {Path(f).stem: morphology_hash(load_robot(f)) for f in cfg.robots} == summary["robots"]
     copy = teacher_copy(tmp_path)
     iteration = RunDir(copy).last_state()["iteration"]
-    assert main(["train", "--out", str(copy), "--resume", "--num-workers", "0"]) == 2
-    assert "--num-workers 0 conflicts" in capsys.readouterr().err
+    other = "2" if cfg.ppo.num_workers != 2 else "0"  # a value that differs from the run's
+    assert main(["train", "--out", str(copy), "--resume", "--num-workers", other]) == 2
+    assert f"--num-workers {other} conflicts" in capsys.readouterr().err
     # the finished run resumes: its whole setup (weights, normalisers, the 12 robots' env snapshot) loads
     # and no iteration is left to run; the slow test below trains one more
     assert main(["train", "--out", str(copy), "--resume"]) == 0

@@ -168,7 +168,7 @@ def test_cli_trains_and_resume_refuses_a_changed_architecture(data, tmp_path, ca
     assert main(["vla", "train", "--out", str(out), "--resume", "--steps", "3"]) == 0  # extends the run
     assert RunDir(out).last_state()["step"] == 3 and len(RunDir(out).read_metrics()) == 3
     err = _cli_fails(_train_argv(data, tmp_path / "r2", "--hn-dim", "8"), capsys, tmp_path / "r2")
-    assert "--hn-dim applies to --policy hypervla only" in err
+    assert "--hn-dim applies to --policy hypervla" in err  # (and hyperlora, which has an HN too)
 
 
 def test_dataset_without_images_is_refused_naming_the_field(tmp_path, capsys):
