@@ -319,12 +319,16 @@ class VLAPolicy(nn.Module):
 
     # --- checkpoints ------------------------------------------------------------------------------------
 
+    def saved_state_dict(self) -> dict[str, torch.Tensor]:
+        """The tensors ``save_pretrained`` writes (all of them; an adapted policy leaves out its frozen base)."""
+        return self.state_dict()
+
     def save_pretrained(self, directory: str | os.PathLike) -> Path:
         """Write ``config.json`` (policy type, config, sha256 of the weights) and ``model.safetensors``,
         each atomically (temp file + rename); the weights go first, so an interrupted save never leaves a
         config describing weights that are not there. Non-finite weights are refused."""
         directory = Path(directory)
-        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        tensors = {k: v.detach().cpu().contiguous() for k, v in self.saved_state_dict().items()}
         bad = [k for k, v in tensors.items() if v.is_floating_point() and not torch.isfinite(v).all()]
         if bad:
             raise ValueError(f"save_pretrained: refusing to save non-finite weights {bad[:5]}")

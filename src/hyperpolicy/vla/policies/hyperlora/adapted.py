@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import ClassVar
 
 import torch
-from safetensors.torch import save_file
 from torch import nn
 
 from hyperpolicy.nn import DirectParams
@@ -35,9 +34,8 @@ from hyperpolicy.nn.lora import ParameterReport, check_adapter_shapes, parameter
 from hyperpolicy.nn.peft_format import export_peft
 from hyperpolicy.runs.errors import CheckpointError
 from hyperpolicy.utils.config import config_from_dict
-from hyperpolicy.utils.io import atomic_path, atomic_write_json, sha256_file
 from hyperpolicy.vla.encoders import TextEncoder
-from hyperpolicy.vla.policies.common import CONFIG_FILE, WEIGHTS_FILE, Batch, VLAPolicy, read_pretrained
+from hyperpolicy.vla.policies.common import CONFIG_FILE, Batch, VLAPolicy, read_pretrained
 from hyperpolicy.vla.policies.hyperlora.configuration import LoRAAdaptConfig, base_fields, read_base
 from hyperpolicy.vla.policies.monolithic import MonolithicPolicy
 
@@ -227,20 +225,10 @@ class AdaptedVLA(VLAPolicy):
         """The state dict without the frozen base: what ``save_pretrained`` writes."""
         return {k: v for k, v in self.state_dict().items() if not k.startswith(FROZEN_PREFIXES)}
 
-    def save_pretrained(self, directory: str | os.PathLike) -> Path:
-        """``model.safetensors`` with the trainable parts and normalisation statistics (not the base), then
-        ``config.json`` (type, config with the base's folder and sha256, the weights' sha256), atomically."""
-        directory = Path(directory)
-        tensors = {k: v.detach().cpu().contiguous() for k, v in self.trainable_state_dict().items()}
-        bad = [k for k, v in tensors.items() if v.is_floating_point() and not torch.isfinite(v).all()]
-        if bad:
-            raise ValueError(f"save_pretrained: refusing to save non-finite weights {bad[:5]}")
-        with atomic_path(directory / WEIGHTS_FILE) as tmp:
-            save_file(tensors, str(tmp))
-            digest = sha256_file(tmp)
-        atomic_write_json(directory / CONFIG_FILE, {"type": self.name, **self.config.to_dict(),
-                                                    "model_sha256": digest})
-        return directory
+    def saved_state_dict(self) -> dict[str, torch.Tensor]:
+        """``save_pretrained`` writes the trainable parts and normalisation statistics, not the base (its
+        folder and sha256 are in the config)."""
+        return self.trainable_state_dict()
 
     @classmethod
     def from_pretrained(cls, directory: str | os.PathLike, text_encoder: TextEncoder | None = None) -> VLAPolicy:
