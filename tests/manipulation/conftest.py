@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import os
 from pathlib import Path
 
 import numpy as np
@@ -19,20 +18,9 @@ with contextlib.suppress(RenderUnavailable):  # before anything imports mujoco: 
 
 def gl_unavailable_reason() -> str | None:
     """Why rendering cannot run here, or None when an offscreen GL backend works."""
-    from hyperpolicy.utils.gl import RenderUnavailable, ensure_gl_backend
+    from hyperpolicy.utils.gl import offscreen_gl_problem
 
-    try:
-        ensure_gl_backend()
-        import mujoco
-
-        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
-        with mujoco.Renderer(model, 8, 8) as r:
-            r.render()
-    except RenderUnavailable as e:
-        return str(e)
-    except Exception as e:  # GL libraries present but context creation fails
-        return f"offscreen GL context failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {e}"
-    return None
+    return offscreen_gl_problem()
 
 
 _GL_REASON: list[str | None] = []

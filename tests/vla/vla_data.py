@@ -59,20 +59,7 @@ def write_dataset(root: Path, lengths=(12, 10), episodes_per_task: int = 2, size
 
 
 def gl_unavailable_reason() -> str | None:
-    """Why offscreen rendering cannot run here, or None when it can (as tests/manipulation's probe)."""
-    import os
+    """Why offscreen rendering cannot run here, or None when it can."""
+    from hyperpolicy.utils.gl import offscreen_gl_problem
 
-    from hyperpolicy.utils.gl import RenderUnavailable, ensure_gl_backend
-
-    try:
-        ensure_gl_backend()
-        import mujoco
-
-        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
-        with mujoco.Renderer(model, 8, 8) as r:
-            r.render()
-    except RenderUnavailable as e:
-        return str(e)
-    except Exception as e:  # GL libraries present but context creation fails
-        return f"offscreen GL context failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {e}"
-    return None
+    return offscreen_gl_problem()

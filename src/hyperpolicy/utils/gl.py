@@ -112,3 +112,20 @@ def check_image_size(width: int, height: int, names: tuple[str, str] = ("width",
     for name, v in zip(names, (width, height)):
         if v > limit:
             raise ValueError(f"{name} {v} exceeds the offscreen GL limit of {limit} pixels on this machine")
+
+
+def offscreen_gl_problem() -> str | None:
+    """Why offscreen rendering cannot run here (no backend, or the backend's context fails on a tiny render),
+    or None when it works. Tests use it to skip rendering with the reason."""
+    try:
+        ensure_gl_backend()
+        import mujoco
+
+        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>")
+        with mujoco.Renderer(model, 8, 8) as r:
+            r.render()
+    except RenderUnavailable as e:
+        return str(e)
+    except Exception as e:  # GL libraries present but context creation fails
+        return f"offscreen GL context failed with MUJOCO_GL={os.environ.get('MUJOCO_GL')}: {e}"
+    return None
