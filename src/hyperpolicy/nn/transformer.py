@@ -73,6 +73,10 @@ class MultiHeadAttention(nn.Module):
         B, L, _ = qk.shape
         q = self.q(qk).view(B, L, self.h, self.dh).transpose(1, 2)  # (B, h, L, dh)
         k = self.k(qk).view(B, L, self.h, self.dh).transpose(1, 2)  # (B, h, L, dh)
+        return self._softmax(q, k, key_padding_mask)
+
+    def _softmax(self, q: torch.Tensor, k: torch.Tensor, key_padding_mask: torch.Tensor | None) -> torch.Tensor:
+        """softmax(q k^T / sqrt(dh)) over unpadded keys: q, k (B, h, L, dh) -> (B, h, L, L)."""
         scores = q @ k.transpose(-1, -2) / math.sqrt(self.dh)  # (B, h, L, L)
         if key_padding_mask is not None:  # True = padded
             scores = scores.masked_fill(key_padding_mask[:, None, None, :], float("-inf"))
@@ -100,8 +104,7 @@ class MultiHeadAttention(nn.Module):
             b = torch.cat([self.q.bias, self.k.bias, self.v.bias])
             qkv = packing.unpack(F.linear(x, w, b)).view(B, L, 3, self.h, self.dh).permute(2, 0, 3, 1, 4)
             q, k, v = qkv[0], qkv[1], qkv[2]  # (B, h, L, dh) each
-            scores = q @ k.transpose(-1, -2) / math.sqrt(self.dh)  # (B, h, L, L)
-            attn = scores.masked_fill(packing.pad[:, None, None, :], float("-inf")).softmax(-1)
+            attn = self._softmax(q, k, packing.pad)  # (B, h, L, L)
         else:
             if attn is None:
                 attn = self.attention_weights(qk, packing.pad)  # (B, h, L, L)
