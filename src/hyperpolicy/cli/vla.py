@@ -1,6 +1,8 @@
-"""``hyperpolicy vla``: vision-language-action policies (HyperVLA, the monolithic VLA, the base policy alone).
+"""``hyperpolicy vla``: vision-language-action policies (HyperVLA, the monolithic VLA, the base policy alone, and
+LoRA adaptation of a pretrained monolithic VLA: HyperLoRA, MT-LoRA, ST-LoRA).
 
     hyperpolicy vla train --policy hypervla --data DEMOS --out RUN [--preset cpu|thesis] [flags]
+    hyperpolicy vla train --policy hyperlora --pretrained MONOLITHIC_RUN --data DEMOS --out RUN   (adaptation)
     torchrun --nproc_per_node=2 -m hyperpolicy vla train ...           (DDP, gloo on CPU)
     hyperpolicy vla train --out RUN --resume [--steps N]               (continue; --steps extends the run)
     hyperpolicy vla eval --run RUN --tasks mt10 --episodes-per-task 5 --json OUT [--seed 1000] [--workers W]
@@ -44,7 +46,8 @@ def register(subparsers) -> None:
     })
     policy_flags = add_config_flags(p, {k: c.config_class for k, c in POLICIES.items()}, option="policy",
                                     title="policy (the --policy's config; state/action widths come from the data)",
-                                    exclude=("state_dim", "action_dim"), default_note="the --preset's")
+                                    exclude=("state_dim", "action_dim", "base", "base_sha256"),
+                                    default_note="the --preset's")
     p.add_argument("--policy-config", default=None, help="JSON object of policy config fields")
     p.add_argument("--out", required=True, help="run directory (new, or the run to --resume)")
     p.add_argument("--resume", action="store_true",

@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -58,8 +58,9 @@ def optimizer_from_tensors(opt: torch.optim.Optimizer, tensors: dict[str, torch.
 
 def save_checkpoint(run_dir: str | os.PathLike, name: str, model: torch.nn.Module,
                     optimizer: torch.optim.Optimizer | None, extra: dict[str, np.ndarray | torch.Tensor],
-                    state: dict[str, Any], keep: int = 3) -> Path:
-    """Write ``RUN/checkpoints/<name>`` atomically, then point ``last`` at it; prune old ones."""
+                    state: dict[str, Any], keep: int = 3, weights: dict[str, torch.Tensor] | None = None) -> Path:
+    """Write ``RUN/checkpoints/<name>`` atomically, then point ``last`` at it; prune old ones. ``weights``: the
+    tensors of ``model.safetensors`` (default ``model.state_dict()``; an adapted VLA leaves out its frozen base)."""
     rd = RunDir(run_dir)
     ckpt_root = rd.checkpoints_dir
     final = rd.checkpoint_path(name)
@@ -70,11 +71,12 @@ def save_checkpoint(run_dir: str | os.PathLike, name: str, model: torch.nn.Modul
             rd.set_aside_checkpoint(name)
         else:
             raise CheckpointError(f"{final}: checkpoint already exists")
-    for k, v in model.state_dict().items():
+    weights = model.state_dict() if weights is None else weights
+    for k, v in weights.items():
         if not torch.isfinite(v).all():
             raise CheckpointError(f"refusing to save {final}: parameter '{k}' has NaN/Inf values")
     with atomic_dir(final) as tmp:
-        save_file({k: v.detach().contiguous() for k, v in model.state_dict().items()}, str(tmp / "model.safetensors"))
+        save_file({k: v.detach().contiguous() for k, v in weights.items()}, str(tmp / "model.safetensors"))
         groups: list[dict] = []
         opt_tensors: dict[str, torch.Tensor] = {}
         if optimizer is not None:
@@ -173,8 +175,21 @@ def load_checkpoint(run_or_ckpt: str | os.PathLike, checkpoint: str | None = Non
         raise
 
 
-def load_model_weights(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str) -> None:
+def load_model_weights(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str,
+                       expected: Iterable[str] | None = None) -> None:
+    """Load ``tensors`` into ``model``; ``CheckpointError`` naming ``source`` unless they are exactly the model's
+    state dict, or exactly ``expected`` (a subset of its keys: an adapted VLA's weights without the frozen base,
+    which keeps what it has)."""
+    if expected is not None:
+        want = set(expected)
+        missing = sorted(want - set(tensors))
+        unexpected = sorted(set(tensors) - want)
+        if missing or unexpected:
+            raise CheckpointError(f"{source}: weights do not fit the model (missing {missing[:5]}, unexpected "
+                                  f"{unexpected[:5]})")
     missing, unexpected = model.load_state_dict(tensors, strict=False)
+    if expected is not None:
+        missing = [k for k in missing if k in want]
     if missing or unexpected:
         raise CheckpointError(f"{source}: weights do not fit the model (missing {missing[:5]}, unexpected "
                               f"{unexpected[:5]})")

@@ -11,6 +11,8 @@ Every trainer (PPO, distillation, and the behaviour-cloning trainers to come) wr
     RUN/tb/                      TensorBoard event files
     RUN/checkpoints/<name>/      atomic checkpoints (:mod:`hyperpolicy.runs.checkpoint`)
     RUN/checkpoints/last         text file naming the newest good checkpoint
+    RUN/pretrained/<checkpoint>/ the run's EMA policy at that checkpoint as a ``save_pretrained`` folder, written
+                                 once when another run adapts it (``vla train --pretrained RUN``) and shared
     RUN/checkpoints/.set-aside-<name>/   a checkpoint that a resume from an older one set aside (corrupt, or
                                  newer than the one resumed from); kept for inspection, ignored otherwise
 
@@ -37,6 +39,7 @@ CHECKPOINTS = "checkpoints"
 LAST = "last"
 STATE = "state.json"
 ROBOTS = "robots"
+PRETRAINED = "pretrained"
 SET_ASIDE = ".set-aside-"
 
 
@@ -83,6 +86,10 @@ class RunDir:
 
     def checkpoint_path(self, name: str) -> Path:
         return self.checkpoints_dir / name
+
+    def pretrained_path(self, checkpoint: str) -> Path:
+        """Where the policy of checkpoint ``checkpoint`` is exported for runs that adapt this one."""
+        return self.path / PRETRAINED / checkpoint
 
     # ---- what it holds ---------------------------------------------------------------------
     def exists(self) -> bool:

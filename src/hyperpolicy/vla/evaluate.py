@@ -19,7 +19,8 @@ Acting (``action_mode``): ``first`` predicts a chunk every step and executes its
 predicts every step and averages, for the current step, the actions of every chunk that covers it (temporal
 ensembling, :class:`TemporalEnsembler`); ``chunk`` executes each chunk open-loop. HyperVLA calls its
 hypernetwork once per episode, at reset, from the instruction and the first frame (``HyperVLAPolicy.generate``),
-and then runs the generated specialist alone.
+and then runs the generated specialist alone; HyperLoRA generates the instruction's LoRA adapters once per
+episode and runs the adapted VLA with them (``VLAPolicy.episode_predictor``).
 
 Workers are ``spawn`` processes (safe with torch threads and GL contexts); scripts that call
 :func:`evaluate_vla` with ``workers > 1`` must guard their entry point with ``if __name__ == "__main__":``.
@@ -134,24 +135,14 @@ def chunk_predictor(policy, instruction: str, first_frame: torch.Tensor
                     ) -> Callable[[torch.Tensor, torch.Tensor], np.ndarray]:
     """For one episode: ``predict(frame (1, 3, H, W), state (1, S)) -> chunk (K, A)`` in env units.
 
-    A policy with ``generate`` (HyperVLA) makes its specialist here, one HN call for the episode; the others
-    run their whole network at every step."""
-    generate = getattr(policy, "generate", None)
-    if generate is not None:
-        specialist = generate([instruction], first_frame)
+    The policy decides (``VLAPolicy.episode_predictor``): HyperVLA makes its specialist here and HyperLoRA its
+    instruction's adapters, one HN call for the episode; the others run their whole network at every step."""
+    episode = policy.episode_predictor(instruction, first_frame)
 
-        def predict(frame: torch.Tensor, state: torch.Tensor) -> np.ndarray:
-            return specialist(frame, state)[0].numpy()
+    def predict(frame: torch.Tensor, state: torch.Tensor) -> np.ndarray:
+        return episode(frame, state)[0].numpy()
 
-        return predict
-    key = policy.config.image_key
-
-    def predict_full(frame: torch.Tensor, state: torch.Tensor) -> np.ndarray:
-        batch = {key: frame, keys.context_key(key): first_frame, keys.OBS_STATE: state,
-                 keys.INSTRUCTION: [instruction]}
-        return policy.predict_action_chunk(batch)[0].numpy()
-
-    return predict_full
+    return predict
 
 
 def run_episode(policy, env, instruction: str, reset_seed: int, action_mode: str = "first",
@@ -344,7 +335,7 @@ def evaluate_vla(run_dir: str | Path, cfg: VLAEvalConfig, run: Run | None = None
             "ensemble_decay": cfg.ensemble_decay, "instruction_source": source, "workers": workers,
             "env": {k: env.get(k) for k in ("camera", "image_size")} | {
                 "max_episode_steps": env_config(run, cfg, cfg.tasks[0]).max_episode_steps},
-            "hn_calls_per_episode": 1 if hasattr(run.policy, "generate") else 0,
+            "hn_calls_per_episode": run.policy.hn_calls_per_episode,
             "tasks": per_task, "mean_success": mean(cfg.tasks),
             "mean_success_seen": mean([t for t in cfg.tasks if t in seen_tasks]),
             "mean_success_unseen": mean([t for t in cfg.tasks if t not in seen_tasks]), "seconds": seconds}

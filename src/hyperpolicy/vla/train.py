@@ -1,7 +1,9 @@
-"""Behaviour cloning of the VLA policies (``hypervla``, ``monolithic``, ``base``): one readable loop.
+"""Behaviour cloning of the VLA policies (``hypervla``, ``monolithic``, ``base``) and adaptation of a pretrained
+monolithic VLA with LoRA (``hyperlora``, ``mt-lora``, ``st-lora``, ``--pretrained RUN``): one readable loop.
 
     # SETUP   dataset (checked: schema, NaNs, images, instructions), the policy with the dataset's dimensions
-    #         and statistics, AdamW over the policy's param groups (weight decay 0.05 on the HN heads), the EMA;
+    #         and statistics (an adapting policy: on the frozen EMA policy of the --pretrained run), AdamW
+    #         over the policy's param groups (weight decay 0.05 on the HN heads), the EMA;
     #         nothing is written before all of it succeeded (no half-written run for bad input)
     # SAMPLE  a task-balanced batch drawn from (seed, step) alone, so a resumed run draws what the
     #         uninterrupted one did; under torchrun each rank takes its share of the one global batch
@@ -13,6 +15,12 @@
 The run directory (``runs.RunDir``) records ``kind: "vla"``, this config, the policy config actually built
 and the environment settings of the dataset (camera, image size, episode limit), which evaluation reuses.
 :func:`load_vla_run` returns a :class:`~hyperpolicy.runs.Run` whose ``policy`` carries the EMA weights.
+
+Adaptation (a policy whose class ``adapts`` a pretrained type): ``pretrained`` names a finished or unfinished VLA
+run of that type; its EMA policy at the newest intact checkpoint is exported once as a ``save_pretrained`` folder
+(``RUN/pretrained/<checkpoint>/`` of the pretrained run, :func:`pretrained_folder`), which the adapted policy loads
+frozen (``config.base``; its sha256 is recorded). The adapted run's checkpoints and EMA hold the trainable parts
+only (``VLAPolicy.saved_state_dict``); the loop is the same loop.
 
 Shapes: B batch, K chunk length, A action width, S state width.
 """
@@ -31,7 +39,7 @@ import numpy as np
 import torch
 
 from hyperpolicy import keys
-from hyperpolicy.data.dataset import DatasetConfig, DemoDataset, TaskBalancedSampler
+from hyperpolicy.data.dataset import DatasetConfig, DemoDataset, TaskBalancedSampler, few_shot_episodes
 from hyperpolicy.data.errors import DatasetError
 from hyperpolicy.data.lerobot import INFO_PATH, TASKS_PATH
 from hyperpolicy.runs import (
@@ -47,12 +55,14 @@ from hyperpolicy.runs.checkpoint import optimizer_from_tensors
 from hyperpolicy.utils.config import config_from_dict
 from hyperpolicy.utils.dist import (
     average_gradients,
+    barrier,
     check_ranks_agree,
     dist_info,
     init_distributed,
     mean_over_ranks,
     shutdown_distributed,
 )
+from hyperpolicy.utils.io import atomic_dir
 from hyperpolicy.vla.encoders import TextEncoder
 from hyperpolicy.vla.policies import POLICIES, PRESET_NAMES, VLAPolicy, make_config, policy_class
 
@@ -76,7 +86,10 @@ class VLATrainConfig:
     data: str
     """LeRobot v3.0 dataset directory (e.g. from ``hyperpolicy demos collect``)."""
     policy: str = "hypervla"
-    """VLA policy to train: hypervla, monolithic or base."""
+    """VLA policy to train: hypervla, monolithic or base; or hyperlora, mt-lora or st-lora to adapt --pretrained."""
+    pretrained: str | None = None
+    """VLA run of the pretrained monolithic VLA that hyperlora / mt-lora / st-lora adapt (its EMA weights at the
+    newest checkpoint, frozen; the LoRA adapters and the action head are trained)."""
     preset: str = "cpu"
     """Model size and schedule preset: ``thesis`` or ``cpu``."""
     policy_overrides: dict[str, Any] = field(default_factory=dict)
@@ -99,6 +112,9 @@ class VLATrainConfig:
     """Decay of the exponential moving average of the weights that evaluation uses (0: the last weights)."""
     max_grad_norm: float = 1.0
     """Gradient clipping: largest global gradient norm."""
+    episodes_per_task: int | None = None
+    """K-shot training: only the first K episodes of every task of the dataset (``few_shot_episodes``; None: all);
+    normalisation statistics come from those episodes."""
     paraphrase: bool = True
     """Draw each sample's instruction among its task's sentence and paraphrases."""
     balanced: bool = True
@@ -122,6 +138,8 @@ class VLATrainConfig:
                              f"{sorted(POLICIES)}")
         if self.preset not in PRESET_NAMES:
             raise ValueError(f"VLATrainConfig.preset: '{self.preset}' not in {PRESET_NAMES}")
+        if self.episodes_per_task is not None and self.episodes_per_task < 1:
+            raise ValueError(f"VLATrainConfig.episodes_per_task must be >= 1 or None, got {self.episodes_per_task}")
         for f in ("steps", "batch_size", "log_every", "checkpoint_every", "rsqrt_timescale", "keep_checkpoints"):
             if getattr(self, f) < 1:
                 raise ValueError(f"VLATrainConfig.{f} must be >= 1, got {getattr(self, f)}")
@@ -135,7 +153,18 @@ class VLATrainConfig:
             raise ValueError(f"VLATrainConfig.device: '{self.device}' is not cpu, cuda[:N] or auto")
         if not isinstance(self.policy_overrides, dict):
             raise ValueError("VLATrainConfig.policy_overrides must be a JSON object")
+        adapts = POLICIES[self.policy].adapts
+        if adapts is not None and not self.pretrained:
+            raise ValueError(f"VLATrainConfig.pretrained: the '{self.policy}' policy adapts a pretrained '{adapts}' "
+                             f"VLA; name its run with --pretrained RUN")
+        if adapts is None and self.pretrained:
+            raise ValueError(f"VLATrainConfig.pretrained: the '{self.policy}' policy is trained from scratch; "
+                             f"--pretrained is for {sorted(k for k, c in POLICIES.items() if c.adapts)}")
+        if adapts is not None and "base" in self.policy_overrides:
+            raise ValueError("VLATrainConfig.policy_overrides: 'base' is set from --pretrained, not given")
         object.__setattr__(self, "data", str(self.data))
+        if self.pretrained is not None:
+            object.__setattr__(self, "pretrained", str(self.pretrained))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], what: str | None = None) -> VLATrainConfig:
@@ -210,11 +239,14 @@ def data_fields(root: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def open_dataset(root: str | Path, chunk_size: int, image_key: str, paraphrase: bool) -> DemoDataset:
+def open_dataset(root: str | Path, chunk_size: int, image_key: str, paraphrase: bool,
+                 episodes_per_task: int | None = None) -> DemoDataset:
     """The training dataset (checked on open by ``check_dataset``: files, schema, NaN/inf values), chunks of
-    ``chunk_size`` actions, one camera, the episode's first frame as context."""
+    ``chunk_size`` actions, one camera, the episode's first frame as context; with ``episodes_per_task`` K, the
+    first K episodes of every task (``few_shot_episodes``)."""
+    episodes = None if episodes_per_task is None else tuple(few_shot_episodes(root, episodes_per_task))
     ds = DemoDataset(root, DatasetConfig(chunk_size=chunk_size, paraphrase=paraphrase, context_frame=True,
-                                         image_keys=(image_key,)))
+                                         image_keys=(image_key,), episodes=episodes))
     if len(ds) == 0:
         raise DatasetError(f"{Path(root) / INFO_PATH}: the dataset has no frames")
     return ds
@@ -259,7 +291,8 @@ def make_ema(policy: VLAPolicy, decay: float) -> torch.optim.swa_utils.AveragedM
 
 
 def ema_tensors(ema: torch.optim.swa_utils.AveragedModel) -> dict[str, torch.Tensor]:
-    out = {EMA_PREFIX + k: v.detach().cpu().contiguous() for k, v in ema.module.state_dict().items()}
+    """The EMA's saved tensors (``saved_state_dict``: an adapted VLA's frozen base is left out) under ``ema/``."""
+    out = {EMA_PREFIX + k: v.detach().cpu().contiguous() for k, v in ema.module.saved_state_dict().items()}
     out[EMA_PREFIX + "n_averaged"] = ema.n_averaged.detach().cpu().clone()
     return out
 
@@ -270,27 +303,62 @@ def load_ema(ema_module: torch.nn.Module, extra: dict[str, torch.Tensor], source
     n = tensors.pop("n_averaged", None)
     if n is None:
         raise CheckpointError(f"{source}: extra.safetensors has no EMA weights ('{EMA_PREFIX}n_averaged')")
-    load_model_weights(ema_module, tensors, f"{source} (EMA)")
+    load_model_weights(ema_module, tensors, f"{source} (EMA)", expected=ema_module.saved_state_dict())
     return n
 
 
 # ---------------------------------------------------------------------------------------------- the loop
 
 
+def pretrained_folder(run: str | Path, kind: str, text: TextEncoder | None = None
+                      ) -> tuple[Path, TextEncoder | None]:
+    """The ``save_pretrained`` folder of the EMA policy that VLA run ``run`` holds at its newest intact checkpoint:
+    ``RUN/pretrained/<checkpoint>/``, exported once (atomically) and then reused. ``CheckpointError`` naming the
+    file and field when ``run`` is not a run of a ``kind`` VLA or has no checkpoint; nothing is written then.
+    Returns (the folder, the text encoder the pretrained policy loaded, for reuse)."""
+    rd = RunDir(run)
+    if not rd.path.is_dir():
+        raise CheckpointError(f"--pretrained {rd.path}: no such run directory")
+    raw = rd.require_kind(KIND, f"a VLA run (--pretrained needs a '{kind}' VLA run)")
+    if raw.get("policy") != kind:
+        raise CheckpointError(f"{rd.config_path}: policy is {raw.get('policy')!r}; --pretrained needs a run of a "
+                              f"'{kind}' VLA (hyperpolicy vla train --policy {kind})")
+    source = load_vla_run(rd.path, text=text)
+    folder = rd.pretrained_path(source.info["checkpoint"])
+    if dist_info()[0] == 0 and not folder.is_dir():
+        try:
+            with atomic_dir(folder) as tmp:
+                source.policy.save_pretrained(tmp)
+        except OSError:  # another process exported it at the same time
+            if not folder.is_dir():
+                raise
+    barrier()
+    return folder, source.policy.text
+
+
 def prepare(cfg: VLATrainConfig, text: TextEncoder | None = None) -> tuple[DemoDataset, VLAPolicy, dict[str, Any]]:
-    """The checked dataset, the new policy (seeded, with the dataset's statistics) and the run's env settings."""
+    """The checked dataset, the new policy (seeded, with the dataset's statistics) and the run's env settings.
+    An adapting policy is built on the frozen policy of ``cfg.pretrained`` (:func:`pretrained_folder`)."""
     root = Path(cfg.data)
+    cls = policy_class(cfg.policy)
     overrides = dict(cfg.policy_overrides)
-    fields = data_fields(root, overrides)
+    fields = data_fields(root, overrides)  # the dataset's widths and camera
+    if cls.adapts is not None:
+        assert cfg.pretrained is not None  # VLATrainConfig checks it
+        base, text = pretrained_folder(cfg.pretrained, cls.adapts, text)
+        fields["base"] = str(base)
+    from hyperpolicy.data.lerobot import DatasetMeta
+
+    traits = cls.data_config_fields(DatasetMeta.load(root).tasks)  # e.g. ST-LoRA's tasks, unless given
     try:
-        pcfg = make_config(cfg.policy, cfg.preset, **{**overrides, **fields})
+        pcfg = make_config(cfg.policy, cfg.preset, **{**traits, **overrides, **fields})
     except TypeError as e:
         raise ValueError(f"policy_overrides: {e}") from e
-    ds = open_dataset(root, pcfg.chunk_size, pcfg.image_key, cfg.paraphrase)
+    ds = open_dataset(root, pcfg.chunk_size, pcfg.image_key, cfg.paraphrase, cfg.episodes_per_task)
     torch.manual_seed(cfg.seed)
     if text is not None and text.name != pcfg.text_encoder:
         text = None
-    policy = policy_class(cfg.policy)(pcfg, text if policy_class(cfg.policy).uses_text else None)
+    policy = cls(pcfg, text if cls.uses_text else None)
     policy.set_stats(ds.stats)
     return ds, policy, env_settings(ds, pcfg.image_key)
 
@@ -325,7 +393,7 @@ def train(cfg: VLATrainConfig, out: str | Path, resume: bool = False, log: Calla
         step, pending = 0, []
         if resume:
             ckpt = load_checkpoint(rd.path)
-            load_model_weights(policy, ckpt["model"], str(ckpt["path"]))
+            load_model_weights(policy, ckpt["model"], str(ckpt["path"]), expected=policy.saved_state_dict())
             optimizer_from_tensors(optimizer, ckpt["optimizer"], ckpt["optimizer_groups"])
             ema.n_averaged.copy_(load_ema(ema.module, ckpt["extra"], str(ckpt["path"])))
             state = ckpt["state"]
@@ -340,9 +408,10 @@ def train(cfg: VLATrainConfig, out: str | Path, resume: bool = False, log: Calla
             rd.write_config(KIND, {**cfg.to_dict(), "policy_config": policy.config.to_dict(), "env": env})
         writer = SummaryWriter(str(rd.tb_dir)) if rank == 0 else None
         n_params = sum(p.numel() for p in policy.parameters())
+        n_trained = sum(p.numel() for p in policy.parameters() if p.requires_grad)
         if rank == 0 and step == 0:
-            log(f"[vla] {cfg.policy} ({cfg.preset}): {n_params:,} params; {len(ds):,} frames, {len(ds.tasks)} tasks; "
-                f"{cfg.steps:,} steps of batch {cfg.batch_size}, world {world}, device {device}")
+            log(f"[vla] {cfg.policy} ({cfg.preset}): {n_params:,} params ({n_trained:,} trained); {len(ds):,} frames, "
+                f"{len(ds.tasks)} tasks; {cfg.steps:,} steps of batch {cfg.batch_size}, world {world}, device {device}")
         stop = cfg.steps if max_steps is None else min(cfg.steps, step + max_steps)
         bar = tqdm(total=cfg.steps, initial=step, desc=f"vla {cfg.policy}", unit="step",
                    disable=rank != 0 or not cfg.progress)
@@ -396,7 +465,8 @@ def train(cfg: VLATrainConfig, out: str | Path, resume: bool = False, log: Calla
             if rank == 0 and (step % cfg.checkpoint_every == 0 or step == stop):
                 save_checkpoint(rd.path, f"step_{step:07d}", policy, optimizer, ema_tensors(ema),
                                 {"step": step, "done": step >= cfg.steps, "world_size": world,
-                                 "pending_losses": pending}, keep=cfg.keep_checkpoints)
+                                 "pending_losses": pending}, keep=cfg.keep_checkpoints,
+                                weights=policy.saved_state_dict())
         bar.close()
         if writer is not None:
             writer.close()
@@ -446,4 +516,4 @@ def load_vla_run(run: str | Path, checkpoint: str | None = None, text: TextEncod
     env = dict(raw["env"])
     return Run(KIND, cfg, policy, None, None, str(env.get("suite") or "unknown"),
                {k: env.get(k) for k in ("camera", "image_size", "max_episode_steps")}, rd.path,
-               int(ckpt["state"]["step"]), "step", {"env": env})
+               int(ckpt["state"]["step"]), "step", {"env": env, "checkpoint": ckpt["path"].name})

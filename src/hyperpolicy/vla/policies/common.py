@@ -27,6 +27,7 @@ import dataclasses
 import json
 import os
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -178,6 +179,11 @@ class VLAPolicy(nn.Module):
     name: ClassVar[str]
     config_class: ClassVar[type[VLAConfig]]
     uses_text: ClassVar[bool] = True
+    adapts: ClassVar[str | None] = None
+    """The policy type of the pretrained run this policy adapts (``vla train --pretrained RUN``); None: trained
+    from scratch."""
+    hn_calls_per_episode: ClassVar[int] = 0
+    """Hypernetwork calls per closed-loop episode (:meth:`episode_predictor`): 1 for the generating policies."""
 
     def __init__(self, config: VLAConfig, text_encoder: TextEncoder | None = None):
         super().__init__()
@@ -296,6 +302,27 @@ class VLAPolicy(nn.Module):
     def reset(self) -> None:
         """Forget the episode: the action queue (and, for HyperVLA, the generated specialist)."""
         self._queue.clear()
+
+    @classmethod
+    def data_config_fields(cls, tasks: Sequence[str]) -> dict[str, Any]:
+        """Config fields that the training data decides besides its widths, from its canonical task instructions
+        (ST-LoRA: one adapter per task); the trainer passes them unless the user set them."""
+        return {}
+
+    def episode_predictor(self, instruction: str, first_frame: torch.Tensor
+                          ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """For one closed-loop episode: ``predict(frame (1, 3, H, W), state (1, S)) -> chunk (1, K, A)`` in env
+        units, no gradients. This default runs the whole network at every step; a generating policy (HyperVLA,
+        HyperLoRA) calls its hypernetwork here, once for the episode."""
+        key = self.config.image_key
+
+        @torch.no_grad()
+        def predict(frame: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+            batch = {key: frame, keys.context_key(key): first_frame, keys.OBS_STATE: state,
+                     keys.INSTRUCTION: [instruction]}
+            return self.predict_action_chunk(batch)
+
+        return predict
 
     # --- optimisation -----------------------------------------------------------------------------------
 

@@ -36,7 +36,7 @@ from hyperpolicy.runs.errors import CheckpointError
 from hyperpolicy.utils.config import config_from_dict
 from hyperpolicy.vla.encoders import TextEncoder
 from hyperpolicy.vla.policies.common import CONFIG_FILE, Batch, VLAPolicy, read_pretrained
-from hyperpolicy.vla.policies.hyperlora.configuration import LoRAAdaptConfig, base_fields, read_base
+from hyperpolicy.vla.policies.hyperlora.configuration import BASE_TYPE, LoRAAdaptConfig, base_fields, read_base
 from hyperpolicy.vla.policies.monolithic import MonolithicPolicy
 
 Adapters = dict[str, tuple[torch.Tensor, torch.Tensor]]
@@ -86,6 +86,7 @@ class AdaptedVLA(VLAPolicy):
 
     config_class: ClassVar[type[LoRAAdaptConfig]]
     config: LoRAAdaptConfig
+    adapts = BASE_TYPE
 
     def __init__(self, config: LoRAAdaptConfig, text_encoder: TextEncoder | None = None):
         if type(config) is not self.config_class:

@@ -4,6 +4,9 @@ base at step 0 like HyperLoRA."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import torch
 from torch import nn
 
@@ -66,6 +69,11 @@ class STLoRAPolicy(AdaptedVLA):
                                         for p, (i, o) in self.targets.items()})  # (T, R, in)
         self.lora_B = nn.ParameterDict({_key(p): nn.Parameter(torch.zeros(T, o, R))
                                         for p, (i, o) in self.targets.items()})  # (T, out, R)
+
+    @classmethod
+    def data_config_fields(cls, tasks: Sequence[str]) -> dict[str, Any]:
+        """One adapter per task of the training data (its canonical instructions)."""
+        return {"tasks": tuple(tasks)}
 
     def task_index(self, tasks: list[str]) -> torch.Tensor:
         """(B,) adapter index of each task; ``ValueError`` naming an unknown task (ST-LoRA has no adapter

@@ -141,7 +141,7 @@ class STLoRAConfig(LoRAAdaptConfig):
 
     tasks: tuple[str, ...] = ()
     """The tasks' canonical instructions, one adapter each in this order (a batch's ``task``, else its
-    ``instruction``, picks the adapter)."""
+    ``instruction``, picks the adapter); ``vla train`` takes the dataset's tasks when not given."""
 
     def __post_init__(self) -> None:
         super().__post_init__()

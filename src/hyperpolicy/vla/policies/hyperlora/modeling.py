@@ -16,11 +16,12 @@ episode and keeps them until ``reset()``.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from torch import nn
 
+from hyperpolicy import keys
 from hyperpolicy.nn import LoRAGenerator
 from hyperpolicy.nn.transformer import TransformerEncoder
 from hyperpolicy.vla.encoders import TextEncoder
@@ -65,6 +66,7 @@ class HyperLoRAPolicy(AdaptedVLA):
     name = "hyperlora"
     config_class = HyperLoRAConfig
     config: HyperLoRAConfig
+    hn_calls_per_episode = 1
 
     def __init__(self, config: HyperLoRAConfig, text_encoder: TextEncoder | None = None):
         super().__init__(config, text_encoder)
@@ -119,6 +121,21 @@ class HyperLoRAPolicy(AdaptedVLA):
             per_task = self.generated(order)
         inverse = inverse.to(self.state_mean.device)
         return {p: (a[inverse], b[inverse]) for p, (a, b) in per_task.items()}  # (B, R, in), (B, out, R)
+
+    def episode_predictor(self, instruction: str, first_frame: torch.Tensor
+                          ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+        """One HN call for the episode (the instruction's adapters); then the adapted VLA alone at every step:
+        ``predict(frame (1, 3, H, W), state (1, S)) -> chunk (1, K, A)`` in env units."""
+        adapters = self.generate(instruction)  # {path: (A (1, R, in), B (1, out, R))}
+        key = self.config.image_key
+
+        @torch.no_grad()
+        def predict(frame: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+            batch = {key: frame, keys.OBS_STATE: state, keys.INSTRUCTION: [instruction]}
+            z = self.adapted_readout(batch, adapters)  # (1, d)
+            return self.unnormalize_action(self.action_head.predict(z, self.head.params()))
+
+        return predict
 
     @torch.no_grad()
     def select_action(self, batch: Batch) -> torch.Tensor:

@@ -98,6 +98,7 @@ class HyperVLAPolicy(VLAPolicy):
 
     name = "hypervla"
     config_class = HyperVLAConfig
+    hn_calls_per_episode = 1
 
     def __init__(self, config: HyperVLAConfig, text_encoder: TextEncoder | None = None):
         super().__init__(config, text_encoder)
@@ -162,6 +163,10 @@ class HyperVLAPolicy(VLAPolicy):
         finally:
             self.train(was_training)
         return Specialist(self.vision, self.head_net, self.action_head, params, self)
+
+    def episode_predictor(self, instruction: str, first_frame: torch.Tensor) -> Specialist:
+        """One HN call for the episode; the generated :class:`Specialist` acts alone at every step."""
+        return self.generate([instruction], first_frame)
 
     @property
     def specialist(self) -> Specialist | None:

@@ -1,0 +1,208 @@
+"""Adaptation in the one VLA training loop: ``vla train --policy hyperlora|mt-lora|st-lora --pretrained RUN``.
+
+A tiny monolithic VLA is trained for a few steps; the three LoRA policies adapt it on the same tiny dataset.
+Tested: at step 0 the adapted policy acts exactly as the pretrained one, the frozen base gets no gradient and is
+not in the checkpoints, save/load and a bit-identical resume, evaluation (one HN call per episode), and bad
+``--pretrained`` runs named in one line with no run directory left behind."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from hyperpolicy import keys
+from hyperpolicy.cli import main
+from hyperpolicy.data.dataset import DemoDataset
+from hyperpolicy.runs import RunDir
+from hyperpolicy.vla.train import TIMING_KEYS, VLATrainConfig, load_vla_run, prepare, train
+
+from .vla_data import TINY, gl_unavailable_reason, write_dataset
+
+NO_AUG = {"aug_shift": 0, "aug_brightness": 0.0, "aug_contrast": 0.0, "aug_saturation": 0.0}
+LORA = {"hyperlora": {"hn_dim": 16, "hn_layers": 1, "hn_heads": 2, "hn_mlp": 32},
+        "mt-lora": {"rank": 3}, "st-lora": {}}
+NAMES = sorted(LORA)
+
+
+def quiet(_line: str) -> None:
+    pass
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    return write_dataset(tmp_path_factory.mktemp("adapt_data") / "demos")
+
+
+@pytest.fixture(scope="module")
+def runs(data, tiny_text_dir, tmp_path_factory):
+    """A tiny pretrained monolithic run (2 blocks) and a tiny HyperVLA run (not adaptable)."""
+    root = tmp_path_factory.mktemp("adapt_runs")
+    out = {}
+    for policy, extra in (("monolithic", {"layers": 2}), ("hypervla", {})):
+        cfg = VLATrainConfig(data=str(data), policy=policy, steps=4, batch_size=8, warmup_steps=1, log_every=2,
+                             ema_decay=0.5, progress=False,
+                             policy_overrides={**TINY[policy], **NO_AUG, **extra, "text_encoder": str(tiny_text_dir)})
+        out[policy] = train(cfg, root / policy, log=quiet)
+    return out
+
+
+def adapt_cfg(data, runs, name, **fields):
+    base = dict(data=str(data), policy=name, pretrained=str(runs["monolithic"]), steps=6, batch_size=8,
+                warmup_steps=2, log_every=2, checkpoint_every=3, lr=3e-3, progress=False,
+                policy_overrides={**LORA[name], **NO_AUG, **fields.pop("policy_overrides", {})})
+    return VLATrainConfig.from_dict({**base, **fields})
+
+
+def full_batch(data):
+    ds = DemoDataset(data, chunk_size=4, image_keys=(keys.image_key("corner"),))
+    return ds.get_batch(np.arange(0, len(ds), 3))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_at_init_the_adapted_policy_acts_as_the_pretrained_one(name, data, runs, tiny_text):
+    pretrained = load_vla_run(runs["monolithic"], text=tiny_text).policy
+    _, policy, _ = prepare(adapt_cfg(data, runs, name), tiny_text)
+    assert policy.config.base == str(RunDir(runs["monolithic"]).pretrained_path("step_0000004"))
+    batch = full_batch(data)
+    policy.eval()
+    # the adaptation data is the pretraining data here, so the action statistics agree as well
+    assert torch.equal(policy.predict_action_chunk(batch), pretrained.predict_action_chunk(batch))
+    policy.train()
+    assert torch.equal(policy(batch)[0], pretrained(batch)[0])
+    if name == "st-lora":  # one adapter per task of the dataset
+        assert policy.config.tasks == tuple(DemoDataset(data, chunk_size=4).tasks)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_base_gets_no_gradient_and_is_not_in_the_checkpoints(name, data, runs, tiny_text, tmp_path):
+    cfg = adapt_cfg(data, runs, name)
+    _, policy, _ = prepare(cfg, tiny_text)
+    policy.train()
+    policy(full_batch(data))[0].backward()
+    assert all(p.grad is None and not p.requires_grad for p in policy.base.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.parameters())
+
+    out = train(cfg, tmp_path / name, log=quiet, text=tiny_text)
+    ckpt = RunDir(out).last_checkpoint()
+    model = load_file(str(ckpt / "model.safetensors"))
+    ema = load_file(str(ckpt / "extra.safetensors"))
+    assert model and not any(k.startswith(("base.", "vision.")) for k in model)
+    assert set(model) == {k[len("ema/"):] for k in ema if k != "ema/n_averaged"}
+    run = load_vla_run(out, text=tiny_text)
+    assert run.step == 6 and run.policy.name == name and not run.policy.training
+    pretrained = load_vla_run(runs["monolithic"], text=tiny_text).policy
+    theirs = pretrained.state_dict()
+    for k, v in run.policy.base.state_dict().items():  # the base is the pretrained EMA policy, untouched
+        assert torch.equal(v, theirs[k]), k
+    trained = run.policy.saved_state_dict()
+    fresh = policy.saved_state_dict()
+    assert any(not torch.equal(trained[k], fresh[k]) for k in trained if trained[k].is_floating_point())
+    raw = json.loads((out / "config.json").read_text())
+    assert raw["pretrained"] == str(runs["monolithic"]) and raw["policy_config"]["base_sha256"]
+
+
+def _weights(out):
+    ckpt = RunDir(out).last_checkpoint()
+    return {**load_file(str(ckpt / "model.safetensors")), **load_file(str(ckpt / "extra.safetensors"))}
+
+
+@pytest.mark.parametrize("name", ["hyperlora", "st-lora"])
+def test_an_adapted_run_resumes_bit_identically(name, data, runs, tiny_text, tmp_path):
+    cfg = adapt_cfg(data, runs, name, ema_decay=0.5, steps=7, log_every=3,
+                    policy_overrides={"aug_crop_scale": 0.8})
+    straight = train(cfg, tmp_path / "straight", log=quiet, text=tiny_text)
+    half = train(cfg, tmp_path / "half", log=quiet, max_steps=4, text=tiny_text)
+    resumed = train(cfg, half, resume=True, log=quiet, text=tiny_text)
+    a, b = _weights(straight), _weights(resumed)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+    def rows(out):
+        return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in RunDir(out).read_metrics()]
+
+    assert rows(straight) == rows(resumed) and [r["step"] for r in rows(resumed)] == [3, 6, 7]
+    batch = full_batch(data)
+    x, y = (load_vla_run(o, text=tiny_text).policy for o in (straight, resumed))
+    assert torch.equal(x.predict_action_chunk(batch), y.predict_action_chunk(batch))
+
+
+def test_hyperlora_runs_are_evaluated_with_one_hn_call_per_episode(data, runs, tiny_text, tmp_path):
+    reason = gl_unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"no offscreen OpenGL backend: {reason}")
+    from hyperpolicy.envs.manipulation.metaworld_env import MetaWorldEnv
+    from hyperpolicy.vla.evaluate import VLAEvalConfig, env_config, evaluate_vla, run_episode
+
+    out = train(adapt_cfg(data, runs, "hyperlora", steps=2), tmp_path / "hl", log=quiet, text=tiny_text)
+    run = load_vla_run(out, text=tiny_text)
+    calls = []
+    run.policy.hn.register_forward_hook(lambda *a: calls.append(1))
+    cfg = VLAEvalConfig(tasks="reach-v3", max_episode_steps=5, episodes_per_task=2, workers=1, progress=False)
+    with MetaWorldEnv(env_config(run, cfg, "reach-v3")) as env:
+        for seed in (1000, 1001):
+            assert run_episode(run.policy, env, "Reach the goal position.", seed, "ensemble")["length"] == 5
+    assert len(calls) == 2
+    res = evaluate_vla(out, cfg, run=run, log=quiet)
+    assert res["policy"] == "hyperlora" and res["hn_calls_per_episode"] == 1 and len(calls) == 4
+    assert res["tasks"]["reach-v3"]["episodes"] == 2 and res["tasks"]["reach-v3"]["seen"]
+
+
+# ---- bad input ---------------------------------------------------------------------------------------------
+
+
+def _cli_fails(argv, capsys, out) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert not out.exists(), f"{out} was created"
+    return err
+
+
+def _argv(data, out, policy, *extra):
+    return ["vla", "train", "--policy", policy, "--data", str(data), "--out", str(out), "--steps", "2",
+            "--batch-size", "4", "--progress", "off", *extra]
+
+
+def test_a_pretrained_run_that_is_not_a_monolithic_vla_is_named(data, runs, tmp_path, capsys):
+    out = tmp_path / "run"
+    hl = json.dumps(LORA["hyperlora"])
+    err = _cli_fails(_argv(data, out, "hyperlora", "--pretrained", str(runs["hypervla"]), "--policy-config", hl),
+                     capsys, out)
+    assert f"{runs['hypervla'] / 'config.json'}: policy is 'hypervla'" in err and "'monolithic'" in err
+    assert not (runs["hypervla"] / "pretrained").exists()  # nothing written into the other run either
+    err = _cli_fails(_argv(data, out, "mt-lora", "--pretrained", str(tmp_path / "nothing")), capsys, out)
+    assert "no such run directory" in err
+    (tmp_path / "notarun").mkdir()
+    err = _cli_fails(_argv(data, out, "mt-lora", "--pretrained", str(tmp_path / "notarun")), capsys, out)
+    assert "notarun/config.json: not a run" in err
+    err = _cli_fails(_argv(data, out, "mt-lora"), capsys, out)
+    assert "VLATrainConfig.pretrained" in err and "--pretrained RUN" in err
+    err = _cli_fails(_argv(data, out, "monolithic", "--pretrained", str(runs["monolithic"])), capsys, out)
+    assert "trained from scratch" in err
+    # a dataset whose widths differ from the base's: the field is named
+    err = _cli_fails(_argv(data, out, "mt-lora", "--pretrained", str(runs["monolithic"]), "--chunk-size", "2"),
+                     capsys, out)
+    assert "chunk_size" in err and "base" in err
+
+
+def test_cli_adapts_and_resumes(data, runs, tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert main(_argv(data, out, "mt-lora", "--pretrained", str(runs["monolithic"]), "--rank", "2",
+                      "--log-every", "1")) == 0
+    assert RunDir(out).is_complete() and load_vla_run(out).policy.config.rank == 2
+    assert main(["vla", "train", "--out", str(out), "--resume", "--steps", "3"]) == 0
+    assert RunDir(out).last_state()["step"] == 3
+    err = _cli_fails(["vla", "train", "--out", str(out), "--resume", "--pretrained", str(runs["hypervla"])], capsys,
+                     tmp_path / "unused")
+    assert "--pretrained" in err and "conflicts" in err
