@@ -140,3 +140,19 @@ def test_collection_json_records_attempts(reach2):
     col = json.loads((out / "meta/collection.json").read_text())
     assert col["attempts"]["reach-v3"]["0"] == report.tasks["reach-v3"].attempts
     assert col["camera"] == "corner" and col["image_size"] == 32
+
+
+def test_worker_processes_collect_the_same_bytes(tmp_path):
+    tasks = ("reach-v3", "button-press-topdown-v3", "drawer-close-v3")
+    one = collect_metaworld(_cfg(tmp_path / "one", n=1, tasks=tasks, image_size=16, flush_every=1))
+    two = collect_metaworld(_cfg(tmp_path / "two", n=1, tasks=tasks, image_size=16, flush_every=1, workers=2))
+    a, b = DatasetMeta.load(tmp_path / "one"), DatasetMeta.load(tmp_path / "two")
+    assert len(a.data_files()) == 3 and [f.name for f in a.data_files()] == [f.name for f in b.data_files()]
+    for fa, fb in zip(a.data_files(), b.data_files()):
+        assert fa.read_bytes() == fb.read_bytes()
+    for name in ("meta/stats.json", "meta/collection.json", "meta/tasks.parquet"):
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes(), name
+    assert [e["hyperpolicy/attempt"] for e in a.episodes] == [e["hyperpolicy/attempt"] for e in b.episodes]
+    assert {t: r.attempts for t, r in one.tasks.items()} == {t: r.attempts for t, r in two.tasks.items()}
+    with pytest.raises(ValueError, match="workers"):
+        _cfg(tmp_path / "bad", workers=0)

@@ -206,3 +206,38 @@ def test_cli_adapts_and_resumes(data, runs, tmp_path, capsys):
     err = _cli_fails(["vla", "train", "--out", str(out), "--resume", "--pretrained", str(runs["hypervla"])], capsys,
                      tmp_path / "unused")
     assert "--pretrained" in err and "conflicts" in err
+
+
+# ---- K-shot data ------------------------------------------------------------------------------------------------
+
+
+def test_k_shot_selection_is_the_first_k_episodes_of_every_task_with_their_statistics(tmp_path, tiny_text_dir):
+    from hyperpolicy.data.dataset import few_shot_episodes
+    from hyperpolicy.data.errors import DatasetError
+    from hyperpolicy.data.lerobot import DatasetMeta
+
+    root = write_dataset(tmp_path / "three", lengths=(12, 10, 9), episodes_per_task=3)  # episodes 0-2, 3-5
+    assert few_shot_episodes(root, 1) == [0, 3]
+    assert few_shot_episodes(root, 2) == [0, 1, 3, 4]
+    assert set(few_shot_episodes(root, 1)) < set(few_shot_episodes(root, 2)) < set(few_shot_episodes(root, 3))
+    with pytest.raises(DatasetError, match=r"4 episodes per task asked for, but task\(s\) .* have fewer"):
+        few_shot_episodes(DatasetMeta.load(root), 4)
+    with pytest.raises(ValueError, match="positive integer"):
+        few_shot_episodes(root, 0)
+
+    ds = DemoDataset(root, chunk_size=4, episodes=tuple(few_shot_episodes(root, 1)))
+    assert len(ds) == 12 + 12  # episodes 0 and 3, the first of each task (length 12 each)
+    actions = ds.get_batch(np.arange(len(ds)))[keys.ACTION][:, 0].numpy()  # (N, A) each frame's own action
+    np.testing.assert_allclose(ds.stats[keys.ACTION]["mean"].numpy(), actions.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(ds.stats[keys.ACTION]["std"].numpy(), actions.std(0), rtol=1e-4, atol=1e-6)
+    full = DemoDataset(root, chunk_size=4)
+    assert not torch.allclose(full.stats[keys.ACTION]["mean"], ds.stats[keys.ACTION]["mean"])
+
+    cfg = VLATrainConfig(data=str(root), policy="monolithic", steps=1, batch_size=4, warmup_steps=1, progress=False,
+                         episodes_per_task=1,
+                         policy_overrides={**TINY["monolithic"], "text_encoder": str(tiny_text_dir)})
+    ds_train, policy, _ = prepare(cfg)
+    assert ds_train.episodes == [0, 3]
+    assert torch.equal(policy.action_mean, ds.stats[keys.ACTION]["mean"])
+    with pytest.raises(ValueError, match="episodes_per_task"):
+        VLATrainConfig(data=str(root), episodes_per_task=0)

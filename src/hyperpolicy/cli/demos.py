@@ -1,6 +1,6 @@
 """``hyperpolicy demos``: collect, inspect, check and import demonstration datasets (LeRobot v3.0).
 
-hyperpolicy demos collect --suite metaworld --tasks mt10 --episodes-per-task 20 --out DIR
+hyperpolicy demos collect --suite metaworld --tasks mt10 --episodes-per-task 20 --out DIR [--workers N]
 hyperpolicy demos info DIR
 hyperpolicy demos view DIR --episode 0 --out ep0.gif
 hyperpolicy demos check DIR
@@ -29,6 +29,8 @@ def register(subparsers) -> None:
     p.add_argument("--post-success-steps", type=int, default=10)
     p.add_argument("--max-episode-steps", type=int, default=500)
     p.add_argument("--flush-every", type=int, default=10, help="episodes per data file")
+    p.add_argument("--workers", type=int, default=1,
+                   help="worker processes running the experts, one task each at a time (same data for any number)")
     p.add_argument("--report", type=Path, default=None, help="also write this run's report as JSON")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_collect)
@@ -78,6 +80,7 @@ def _collect(args: argparse.Namespace) -> int:
         max_episode_steps=args.max_episode_steps,
         flush_every=args.flush_every,
         progress=not args.no_progress,
+        workers=args.workers,
     )
     try:
         report = collect_metaworld(config)

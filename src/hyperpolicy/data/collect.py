@@ -6,13 +6,15 @@ from a ``SeedSequence``. Only successful attempts are kept; each is cut ``post_s
 after the first success. Because attempts are numbered, a rerun of the same command resumes where
 an interrupted one stopped (the number of attempts made is stored in ``meta/collection.json`` and
 in the episode table) and produces the same episodes; asking for more episodes per task, or for
-new tasks, appends.
+new tasks, appends. ``workers > 1`` runs the tasks' attempts in spawned processes while this process
+writes them task by task in order: the same bytes as one process.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +25,7 @@ from tqdm import tqdm
 from hyperpolicy import keys
 from hyperpolicy.data.errors import DatasetError
 from hyperpolicy.data.lerobot import INFO_PATH, DatasetWriter, Feature
+from hyperpolicy.envs.manipulation.instructions import instruction, paraphrases
 from hyperpolicy.envs.manipulation.metaworld_env import (
     ACTION_NAMES,
     CAMERAS,
@@ -64,6 +67,8 @@ class CollectConfig:
     """Episodes per data file (also the most work an interruption can lose)."""
     progress: bool = True
     """Show a tqdm progress bar."""
+    workers: int = 1
+    """Worker processes running the scripted experts (1: in this process); the data is the same for any number."""
 
     def __post_init__(self) -> None:
         self.tasks = resolve_tasks(self.tasks if isinstance(self.tasks, str) else tuple(self.tasks))
@@ -80,6 +85,8 @@ class CollectConfig:
             raise ValueError(f"CollectConfig.max_episode_steps: {self.max_episode_steps} not in [1, 500]")
         if self.flush_every < 1 or self.max_attempts_per_episode < 1:
             raise ValueError("CollectConfig.flush_every and max_attempts_per_episode must be >= 1")
+        if self.workers < 1:
+            raise ValueError(f"CollectConfig.workers: {self.workers} < 1")
 
     def settings(self) -> dict[str, Any]:
         return {
@@ -204,8 +211,79 @@ def _open_writer(config: CollectConfig) -> DatasetWriter:
     )
 
 
+def task_attempts(config: CollectConfig, task: str, first_attempt: int, missing: int, budget: int
+                  ) -> Iterator[dict[str, Any]]:
+    """Run the attempts of ``task`` from ``first_attempt`` until ``missing`` succeeded or ``budget`` attempts
+    were made; yields one record per attempt: {attempt, reset_seed, variant, steps, frames (None on failure)}.
+    A pure function of its arguments (each attempt is a function of (seed, task, attempt)), so it gives the same
+    records in this process and in a worker."""
+    env_cfg = MetaWorldConfig(task=task, seed=config.seed, camera=config.camera, image_size=config.image_size,
+                              max_episode_steps=config.max_episode_steps)
+    with MetaWorldEnv(env_cfg) as env:
+        attempt = first_attempt
+        while missing > 0 and attempt < budget:
+            reset_seed, variant = attempt_seed(config.seed, task, attempt)
+            frames, steps = run_episode(env, reset_seed, variant, config.post_success_steps,
+                                        config.max_episode_steps)
+            yield {"attempt": attempt, "reset_seed": reset_seed, "variant": variant, "steps": steps,
+                   "frames": frames}
+            missing -= frames is not None
+            attempt += 1
+
+
+def _collect_worker(config: CollectConfig, jobs: list[tuple[str, int, int, int]], queue) -> None:
+    """Entry point of one spawned collection worker: run its tasks' attempts in order and put every record on
+    ``queue`` (then ("done", task)); an exception is sent with its traceback."""
+    import traceback
+
+    try:
+        for task, first, missing, budget in jobs:
+            for rec in task_attempts(config, task, first, missing, budget):
+                queue.put(("attempt", task, rec))
+            queue.put(("done", task, None))
+    except BaseException:
+        queue.put(("error", None, traceback.format_exc()))
+
+
+class _Workers:
+    """``workers`` spawned processes; task j of the job list goes to worker j % workers, which runs its tasks
+    in job order, so reading worker j % workers' queue gives task j's records in order."""
+
+    def __init__(self, config: CollectConfig, jobs: list[tuple[str, int, int, int]], workers: int):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # fork is unsafe with GL contexts
+        self.owner = {job[0]: j % workers for j, job in enumerate(jobs)}
+        self.queues = [ctx.Queue() for _ in range(workers)]
+        self.procs = [ctx.Process(target=_collect_worker, args=(config, jobs[w::workers], self.queues[w]),
+                                  daemon=True) for w in range(workers)]
+        for p in self.procs:
+            p.start()
+
+    def records(self, task: str) -> Iterator[dict[str, Any]]:
+        queue = self.queues[self.owner[task]]
+        while True:
+            kind, name, payload = queue.get()
+            if kind == "error":
+                raise RuntimeError(f"demos collect: a collection worker failed:\n{payload}")
+            assert name == task, (name, task)  # a worker runs its tasks in order
+            if kind == "done":
+                return
+            yield payload
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.is_alive():
+                p.terminate()
+            p.join()
+
+
 def collect_metaworld(config: CollectConfig) -> CollectReport:
-    """Collect until every task has ``episodes_per_task`` successful episodes; see module docstring."""
+    """Collect until every task has ``episodes_per_task`` successful episodes; see module docstring.
+
+    With ``config.workers > 1`` the tasks' attempts run in that many spawned processes (one task per process at
+    a time); this process alone writes, task by task in the configured order, so the dataset is byte-identical to
+    one collected in a single process."""
     writer = _open_writer(config)
     attempts: dict[str, dict[str, int]] = writer.collection.setdefault("attempts", {})
     for ep in writer.episodes:  # the episode table wins over a collection.json from an older flush
@@ -220,62 +298,52 @@ def collect_metaworld(config: CollectConfig) -> CollectReport:
             have[name] += 1
     report = CollectReport()
     need = sum(max(0, config.episodes_per_task - n) for n in have.values())
+    budget = config.max_attempts_per_episode * config.episodes_per_task + 5
+    jobs = [(t, attempts.get(t, {}).get(str(config.seed), 0), config.episodes_per_task - have[t], budget)
+            for t in config.tasks if config.episodes_per_task - have[t] > 0]
+    workers = min(config.workers, len(jobs))
+    pool = _Workers(config, jobs, workers) if workers > 1 else None
     bar = tqdm(total=need, desc="collect", unit="ep", disable=not config.progress)
     start = time.perf_counter()
     try:
-        for task in config.tasks:
-            missing = config.episodes_per_task - have[task]
-            if missing <= 0:
-                continue
+        for task, first, missing, _ in jobs:
             rep = report.tasks.setdefault(task, TaskReport())
             t0 = time.perf_counter()
-            budget = config.max_attempts_per_episode * config.episodes_per_task + 5
-            env_cfg = MetaWorldConfig(
-                task=task,
-                seed=config.seed,
-                camera=config.camera,
-                image_size=config.image_size,
-                max_episode_steps=config.max_episode_steps,
-            )
-            with MetaWorldEnv(env_cfg) as env:
-                per = attempts.setdefault(task, {})
-                while missing > 0:
-                    attempt = per.get(str(config.seed), 0)
-                    if attempt >= budget:
-                        tqdm.write(f"{task}: gave up after {attempt} attempts ({have[task]} episodes)")
-                        break
-                    reset_seed, variant = attempt_seed(config.seed, task, attempt)
-                    frames, steps = run_episode(
-                        env, reset_seed, variant, config.post_success_steps, config.max_episode_steps
-                    )
-                    per[str(config.seed)] = attempt + 1
-                    rep.attempts += 1
-                    rep.steps += steps
-                    if frames is None:
-                        continue
-                    writer.add_episode(
-                        frames,
-                        env.instruction,
-                        env.paraphrases,
-                        extra={
-                            "hyperpolicy/env_name": task,
-                            "hyperpolicy/seed": config.seed,
-                            "hyperpolicy/attempt": attempt,
-                            "hyperpolicy/variant": variant,
-                            "hyperpolicy/reset_seed": reset_seed,
-                        },
-                    )
-                    rep.successes += 1
-                    rep.frames += len(frames[keys.ACTION])
-                    have[task] += 1
-                    missing -= 1
-                    bar.update(1)
-                    bar.set_postfix(task=task, success=f"{rep.success_rate:.2f}")
-                    if len(writer._buffer) >= config.flush_every:
-                        writer.flush(writer.collection)
+            per = attempts.setdefault(task, {})
+            records = pool.records(task) if pool is not None else task_attempts(config, task, first, missing, budget)
+            for rec in records:
+                frames = rec["frames"]
+                per[str(config.seed)] = rec["attempt"] + 1
+                rep.attempts += 1
+                rep.steps += rec["steps"]
+                if frames is None:
+                    continue
+                writer.add_episode(
+                    frames,
+                    instruction(task),
+                    paraphrases(task),
+                    extra={
+                        "hyperpolicy/env_name": task,
+                        "hyperpolicy/seed": config.seed,
+                        "hyperpolicy/attempt": rec["attempt"],
+                        "hyperpolicy/variant": rec["variant"],
+                        "hyperpolicy/reset_seed": rec["reset_seed"],
+                    },
+                )
+                rep.successes += 1
+                rep.frames += len(frames[keys.ACTION])
+                have[task] += 1
+                bar.update(1)
+                bar.set_postfix(task=task, success=f"{rep.success_rate:.2f}")
+                if len(writer._buffer) >= config.flush_every:
+                    writer.flush(writer.collection)
+            if have[task] < config.episodes_per_task:
+                tqdm.write(f"{task}: gave up after {per.get(str(config.seed), 0)} attempts ({have[task]} episodes)")
             writer.flush(writer.collection)
             rep.seconds = time.perf_counter() - t0
     finally:
+        if pool is not None:
+            pool.close()
         writer.flush(writer.collection)  # complete episodes survive an interruption
         bar.close()
     report.seconds = time.perf_counter() - start

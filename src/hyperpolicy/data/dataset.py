@@ -135,8 +135,16 @@ class DemoDataset(Dataset):
 
     @property
     def stats(self) -> dict[str, dict[str, torch.Tensor]]:
-        """Normalisation statistics from meta/stats.json: key -> {mean, std, min, max} tensors."""
-        return load_stats(self.root)
+        """Normalisation statistics: key -> {mean, std, min, max} tensors; from meta/stats.json, or, when
+        ``config.episodes`` selects episodes, pooled exactly over those episodes (their episode-table stats)."""
+        if self.config.episodes is None:
+            return load_stats(self.root)
+        from hyperpolicy.data.lerobot import stats_from_episode_rows
+
+        rows = [self.meta.episodes[e] for e in sorted(set(self.episodes))]
+        raw = stats_from_episode_rows(rows, self.meta.features)
+        return {k: {s: torch.tensor(st[s], dtype=torch.float32) for s in ("mean", "std", "min", "max") if s in st}
+                for k, st in raw.items()}
 
     def frame_task_index(self) -> np.ndarray:
         """(len(self),) task index of every item (for samplers)."""
@@ -320,6 +328,23 @@ class TaskBalancedSampler(Sampler[int]):
         for t in task_draw:
             items = self.items_by_task[t]
             yield int(items[rng.integers(len(items))])
+
+
+def few_shot_episodes(root_or_meta: str | Path | DatasetMeta, k: int) -> list[int]:
+    """The K-shot selection: the first ``k`` episodes of every task, in episode order (for a ``demos collect``
+    dataset: its first successful attempts), so the K = 1 set lies in the K = 5 set, which lies in K = 10.
+    ``DatasetError`` naming the task when one has fewer than ``k`` episodes."""
+    meta = root_or_meta if isinstance(root_or_meta, DatasetMeta) else DatasetMeta.load(root_or_meta)
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"few_shot_episodes: k must be a positive integer, got {k!r}")
+    by_task: dict[str, list[int]] = {}
+    for ep in meta.episodes:
+        by_task.setdefault(ep["tasks"][0], []).append(int(ep["episode_index"]))
+    short = {t: len(e) for t, e in by_task.items() if len(e) < k}
+    if short:
+        raise DatasetError(f"{meta.root}: {k} episodes per task asked for, but task(s) {short} have fewer "
+                           f"(collect more with demos collect --episodes-per-task)")
+    return sorted(e for eps in by_task.values() for e in sorted(eps)[:k])
 
 
 def split_episodes(
