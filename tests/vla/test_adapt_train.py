@@ -156,6 +156,17 @@ def test_hyperlora_runs_are_evaluated_with_one_hn_call_per_episode(data, runs, t
     res = evaluate_vla(out, cfg, run=run, log=quiet)
     assert res["policy"] == "hyperlora" and res["hn_calls_per_episode"] == 1 and len(calls) == 4
     assert res["tasks"]["reach-v3"]["episodes"] == 2 and res["tasks"]["reach-v3"]["seen"]
+    # a cache of envs shared by several evaluations (what bench hyperlora does) changes no episode
+    envs: dict = {}
+    try:
+        shared = [evaluate_vla(out, cfg, run=run, log=quiet, envs=envs) for _ in range(2)]
+        assert len(envs) == 1
+    finally:
+        for env in envs.values():
+            env.close()
+    for r in shared:
+        assert r["tasks"]["reach-v3"]["successes"] == res["tasks"]["reach-v3"]["successes"]
+        assert r["tasks"]["reach-v3"]["mean_length"] == res["tasks"]["reach-v3"]["mean_length"]
 
 
 # ---- bad input ---------------------------------------------------------------------------------------------

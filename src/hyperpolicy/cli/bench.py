@@ -1,4 +1,5 @@
-"""``hyperpolicy bench``: benchmarks (``env``, ``data``, ``modumorph``, ``hyperdistill``, ``ppo``, ``hypervla``).
+"""``hyperpolicy bench``: benchmarks (``env``, ``data``, ``modumorph``, ``hyperdistill``, ``ppo``, ``hypervla``,
+``hyperlora``).
 
 Each benchmark module under :mod:`hyperpolicy.bench` adds its own subcommand with
 ``register(bench_subparsers)``.
@@ -9,7 +10,8 @@ from __future__ import annotations
 import importlib
 
 BENCH_MODULES = ("hyperpolicy.bench.env", "hyperpolicy.bench.data", "hyperpolicy.bench.modumorph",
-                 "hyperpolicy.bench.hyperdistill", "hyperpolicy.bench.ppo", "hyperpolicy.bench.hypervla")
+                 "hyperpolicy.bench.hyperdistill", "hyperpolicy.bench.ppo", "hyperpolicy.bench.hypervla",
+                 "hyperpolicy.bench.hyperlora")
 
 
 def register(subparsers) -> None:

@@ -29,6 +29,7 @@ Workers are ``spawn`` processes (safe with torch threads and GL contexts); scrip
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 import traceback
@@ -213,22 +214,32 @@ def env_config(run: Run, cfg: VLAEvalConfig, task: str):
                            max_episode_steps=int(limit))
 
 
-def _run_items(run: Run, cfg: VLAEvalConfig, items: list[dict[str, Any]], report: Callable[[dict], None]) -> None:
-    """Run ``items`` (consecutive items of one task share an env) and ``report`` each result."""
+def _run_items(run: Run, cfg: VLAEvalConfig, items: list[dict[str, Any]], report: Callable[[dict], None],
+               envs: dict | None = None) -> None:
+    """Run ``items`` (consecutive items of one task share an env) and ``report`` each result. ``envs``: a cache
+    (env config -> env) that the caller owns and closes; envs are taken from it and added to it."""
     from hyperpolicy.envs.manipulation.metaworld_env import MetaWorldEnv
 
     env, env_task = None, None
     try:
         for item in items:
             if item["task"] != env_task:
-                if env is not None:
+                if env is not None and envs is None:
                     env.close()
-                env, env_task = MetaWorldEnv(env_config(run, cfg, item["task"])), item["task"]
+                env_cfg = env_config(run, cfg, item["task"])
+                key = json.dumps(dataclasses.asdict(env_cfg), sort_keys=True)
+                if envs is not None and key in envs:
+                    env = envs[key]
+                else:
+                    env = MetaWorldEnv(env_cfg)
+                    if envs is not None:
+                        envs[key] = env
+                env_task = item["task"]
             res = run_episode(run.policy, env, item["instruction"], item["reset_seed"], cfg.action_mode,
                               cfg.ensemble_decay)
             report({**item, **res})
     finally:
-        if env is not None:
+        if env is not None and envs is None:
             env.close()
 
 
@@ -277,12 +288,14 @@ def _run_parallel(run_path: str, cfg: VLAEvalConfig, items: list[dict[str, Any]]
 
 
 def evaluate_vla(run_dir: str | Path, cfg: VLAEvalConfig, run: Run | None = None,
-                 log: Callable[[str], None] = print) -> dict[str, Any]:
+                 log: Callable[[str], None] = print, envs: dict | None = None) -> dict[str, Any]:
     """Success per task and its mean for the VLA run in ``run_dir`` (see the module docstring).
 
     Returns {"tasks": {task: {"success", "episodes", "successes", "mean_length", "seen", "instructions"}},
     "mean_success", "mean_success_seen", "mean_success_unseen", settings...}. ``run`` reuses a loaded run
-    (in-process episodes, ``workers`` 1)."""
+    (in-process episodes, ``workers`` 1). ``envs`` (in-process episodes only): a cache of Meta-World envs that the
+    caller owns and closes, shared by several calls (making an env takes ~4 s here; an episode does not depend on
+    the env's history, as ``reset`` reseeds everything)."""
     from tqdm import tqdm
 
     from hyperpolicy.vla.train import load_vla_run
@@ -310,7 +323,7 @@ def evaluate_vla(run_dir: str | Path, cfg: VLAEvalConfig, run: Run | None = None
     t0 = time.perf_counter()
     try:
         if workers <= 1:
-            _run_items(run, cfg, items, report)
+            _run_items(run, cfg, items, report, envs)
         else:
             _run_parallel(str(run.path), cfg, items, workers, report)
     finally:

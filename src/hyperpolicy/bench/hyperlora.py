@@ -1,0 +1,483 @@
+"""``hyperpolicy bench hyperlora``: adapt a pretrained monolithic VLA to new Meta-World tasks with HyperLoRA,
+MT-LoRA and ST-LoRA from K demonstrations per task (thesis ch. 9, Table 9.1; issue 12, section 6).
+
+One command, resumable, every step reusing what an earlier invocation finished:
+
+    # SPLIT  source / adaptation / unseen tasks from the committed split (``envs.manipulation.splits``:
+    #        MT10; reliable-expert tasks outside MT10; held-out ones), or --split FILE
+    # DATA   WORK/demos/source (source tasks x --source-episodes) and WORK/demos/target (adaptation tasks x max K),
+    #        ``demos collect`` with --collect-workers processes; the collector resumes and appends by itself
+    # SOURCE the monolithic VLA pretrained on the source tasks: --source RUN reuses one (e.g. bench hypervla's
+    #        monolithic run), else WORK/runs/source is trained (or reused / resumed) with its cpu preset
+    # ADAPT  method x K x seed -> WORK/runs/<method>_k<K>_s<seed>: ``vla train --policy <method> --pretrained
+    #        SOURCE --episodes-per-task K`` (the one BC loop; finished runs reused, interrupted ones resumed)
+    # EVAL   closed loop, new layouts (MT1 seed --eval-seed): adaptation tasks; unseen tasks zero-shot (HyperLoRA
+    #        generates adapters from the new instruction, MT-LoRA applies its shared adapter; ST-LoRA has no
+    #        adapter for them: n/a); source tasks after adaptation (forgetting; ST-LoRA: n/a); the source VLA
+    #        itself on all three groups as the reference. Results cached in WORK/eval/<run>__<group>.json
+    # REPORT docs/results/hyperlora.{json,md,png}: success by K (adaptation, unseen, source), trainable
+    #        parameters and adapter memory for T tasks
+
+WORK/settings.json records what decides the data and the runs; a later invocation with other values is refused,
+naming the file and the fields (bench hypervla's rule).
+
+Evaluation runs in this process by default (``--workers 1``) on one env per task made once for every run (making a
+Meta-World env takes ~4 s on this machine; an episode does not depend on the env's history).
+
+Default scale (NOT measured end to end on this machine; estimated from bench hypervla's figures: 2.2 steps/s for
+the cpu monolithic VLA at batch 64, ~4 s per Meta-World env start, <= 200-step episodes): source collection
+(MT10 x 20, 2 workers) ~3 min and pretraining 2,000 steps ~15 min (or 0 with --source), target collection
+(27 adaptation tasks x 10) ~4 min, 18 adaptation runs (3 methods x K in {1, 5, 10} x 2 seeds) of 300 steps of
+batch 32 ~25-35 min, 41 envs made once (~3 min) and 18 x 41 evaluation episodes (27 adaptation, 9 unseen, 5 source
+tasks, 1 episode each) ~25-50 min: about 1.5-2 h.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import shutil
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hyperpolicy.bench.hypervla import BenchSettingsError, check_settings
+from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
+
+METHODS = ("hyperlora", "mt-lora", "st-lora")
+LABELS = {"hyperlora": "HyperLoRA", "mt-lora": "MT-LoRA", "st-lora": "ST-LoRA", "source": "source VLA (no adaptation)"}
+GROUPS = ("adaptation", "unseen", "source")
+GROUP_LABELS = {"adaptation": "adaptation tasks", "unseen": "unseen tasks (zero-shot)",
+                "source": "source tasks (forgetting)"}
+ZERO_SHOT = {"hyperlora": True, "mt-lora": True, "st-lora": False}
+"""Whether a method can act on a task it has no data for (ST-LoRA has one adapter per adaptation task)."""
+MEMORY_TASKS = (10, 30, 100)
+"""Numbers of tasks T for the adapter-memory column (plus the split's adaptation tasks)."""
+
+
+def register(sub) -> None:
+    p = sub.add_parser("hyperlora", help="HyperLoRA vs MT-LoRA vs ST-LoRA adapting a monolithic VLA (~2 h on 2 cores)",
+                       description="Pretrains (or reuses) a monolithic VLA on the source tasks, adapts it with each "
+                                   "method from K demonstrations per adaptation task, evaluates closed loop on the "
+                                   "adaptation, unseen and source tasks, and writes hyperlora.md/.json/.png to "
+                                   "--docs. A rerun continues where it stopped.")
+    p.add_argument("--work", default="runs/bench_hyperlora", help="demos, runs and eval results (default %(default)s)")
+    p.add_argument("--docs", default="docs/results", help="markdown + JSON + PNG output folder (default %(default)s)")
+    p.add_argument("--json", default=None, help="also write the results JSON here")
+    p.add_argument("--split", default="hyperlora", help="task split: a committed name or a JSON file (default "
+                                                        "%(default)s: splits/hyperlora.json)")
+    p.add_argument("--max-adaptation-tasks", type=int, default=None, help="use only the first N adaptation tasks")
+    p.add_argument("--max-unseen-tasks", type=int, default=None, help="use only the first N unseen tasks")
+    p.add_argument("--forgetting-tasks", type=int, default=5, help="source tasks evaluated after adaptation "
+                                                                   "(the first N; default %(default)s)")
+    p.add_argument("--source", default=None, metavar="RUN", help="reuse this monolithic VLA run as the source "
+                                                                 "(default: train WORK/runs/source)")
+    p.add_argument("--source-episodes", type=int, default=20, help="demonstrations per source task (default 20)")
+    p.add_argument("--source-steps", type=int, default=2_000, help="pretraining steps (default %(default)s)")
+    p.add_argument("--shots", default="1,5,10", help="K values: demonstrations per adaptation task (default 1,5,10)")
+    p.add_argument("--methods", default=",".join(METHODS), help=f"comma list of {list(METHODS)}")
+    p.add_argument("--seeds", type=int, default=2, help="adaptation seeds per method and K (default 2)")
+    p.add_argument("--steps", type=int, default=300, help="adaptation steps per run (default %(default)s)")
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--lr", type=float, default=1e-3, help="adaptation peak learning rate (default %(default)s)")
+    p.add_argument("--image-size", type=int, default=64)
+    p.add_argument("--camera", default="corner")
+    p.add_argument("--policy-overrides", default=None, metavar="JSON",
+                   help='JSON object {"source"|"all"|method: {field: value}}: policy config fields changed from '
+                        'the cpu presets ("all": every adapted method)')
+    p.add_argument("--eval-episodes", type=int, default=1, help="evaluation episodes per task (default 1)")
+    p.add_argument("--eval-seed", type=int, default=1000, help="MT1 seed of the evaluation layouts (default 1000)")
+    p.add_argument("--eval-max-steps", type=int, default=200, help="evaluation episode limit (default 200)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="evaluation env workers (default 1: in this process, every task's env made once for all "
+                        "runs; 0: one per usable core, each evaluation making its own)")
+    p.add_argument("--collect-workers", type=int, default=2, help="demonstration collection processes (default 2)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+# ---------------------------------------------------------------------------------------------- settings
+
+
+def parse_int_list(text: str, flag: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"{flag}: expected comma-separated integers, got {text!r}") from None
+    if not values or min(values) < 1 or len(set(values)) != len(values):
+        raise ValueError(f"{flag}: expected distinct positive integers, got {text!r}")
+    return sorted(values)
+
+
+def parse_overrides(text: str | None, methods: list[str]) -> dict[str, dict[str, Any]]:
+    """``--policy-overrides`` -> {"source": ..., method: ...} ("all" merged under each adapted method's own)."""
+    raw: dict[str, Any] = {}
+    if text:
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--policy-overrides: not valid JSON ({e})") from None
+        if not isinstance(raw, dict) or not all(isinstance(v, dict) for v in raw.values()):
+            raise ValueError('--policy-overrides: expected a JSON object {"source"|"all"|method: {field: value}}')
+        unknown = sorted(set(raw) - {"all", "source", *METHODS})
+        if unknown:
+            raise ValueError(f"--policy-overrides: unknown key(s) {unknown}; expected 'source', 'all' or one of "
+                             f"{list(METHODS)}")
+    from hyperpolicy.vla.policies import make_config
+
+    try:
+        make_config("monolithic", "cpu", **raw.get("source", {}))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"--policy-overrides: source: {e}") from None
+    return {"source": dict(raw.get("source", {})), **{m: {**raw.get("all", {}), **raw.get(m, {})} for m in methods}}
+
+
+def task_groups(args) -> dict[str, tuple[str, ...]]:
+    """{"adaptation", "unseen", "source" (the pretraining tasks), "forgetting"} task lists."""
+    from hyperpolicy.envs.manipulation.splits import load_split
+
+    split = load_split(args.split)
+    out = {"adaptation": split.adaptation[:args.max_adaptation_tasks],
+           "unseen": split.unseen[:args.max_unseen_tasks], "source": split.source}
+    out["forgetting"] = split.source[:args.forgetting_tasks]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- the steps
+
+
+def collect(out: Path, tasks: tuple[str, ...], episodes: int, args) -> Path:
+    from hyperpolicy.data.collect import CollectConfig, collect_metaworld
+
+    report = collect_metaworld(CollectConfig(tasks=tasks, episodes_per_task=episodes, out=out,
+                                             image_size=args.image_size, camera=args.camera,
+                                             workers=args.collect_workers, progress=not args.no_progress))
+    if report.episodes:
+        print(f"[bench] {out}: collected {report.episodes} demonstrations in {report.seconds:.0f} s")
+    else:
+        print(f"[bench] {out}: demonstrations already collected, reusing them")
+    return out
+
+
+def train_or_resume(cfg, out: Path, text) -> float:
+    """Reuse a finished run, resume an unfinished one, restart one that stopped before its first checkpoint.
+    Returns the seconds this call trained."""
+    from hyperpolicy.runs import RunDir
+    from hyperpolicy.vla.train import train
+
+    rd = RunDir(out)
+    if rd.is_complete():
+        print(f"[bench] {out}: already trained ({rd.last_state()['step']} steps), reusing it")
+        return 0.0
+    t0 = time.perf_counter()
+    if rd.last_checkpoint() is not None:
+        print(f"[bench] {out}: resuming at step {rd.last_state()['step']}")
+        train(cfg, out, resume=True, text=text)
+    else:
+        if rd.exists():  # interrupted before its first checkpoint
+            shutil.rmtree(out)
+        train(cfg, out, text=text)
+    return time.perf_counter() - t0
+
+
+def evaluate(run_dir: Path, group: str, tasks: tuple[str, ...], args, work: Path, run, envs: dict
+             ) -> dict[str, Any]:
+    """Closed-loop success per task of one run on one task group (cached in WORK/eval while run and settings
+    match); with one worker in this process, on the envs of ``envs`` (made once for all runs)."""
+    from hyperpolicy.runs import RunDir
+    from hyperpolicy.utils.io import atomic_write_json
+    from hyperpolicy.vla.evaluate import VLAEvalConfig, evaluate_vla
+
+    cfg = VLAEvalConfig(tasks=tasks, episodes_per_task=args.eval_episodes, seed=args.eval_seed, workers=args.workers,
+                        max_episode_steps=args.eval_max_steps, progress=not args.no_progress)
+    cache = work / "eval" / f"{run_dir.name}__{group}.json"
+    ckpt = RunDir(run_dir).last_checkpoint()  # a run trained anew (same step count) is evaluated anew
+    key = {"eval": cfg.to_dict() | {"progress": None, "workers": None}, "step": run.step, "run": str(run_dir),
+           "checkpoint": [ckpt.name, ckpt.stat().st_mtime_ns] if ckpt is not None else None}
+    if cache.exists():
+        try:
+            saved = json.loads(cache.read_text())
+        except (OSError, json.JSONDecodeError):
+            saved = {}
+        if saved.get("key") == json.loads(json.dumps(key)):
+            print(f"[bench] {cache}: already evaluated, reusing it")
+            return saved["result"]
+    result = evaluate_vla(run_dir, cfg, run=run if cfg.workers == 1 else None, log=lambda s: None, envs=envs)
+    atomic_write_json(cache, {"key": key, "result": result})
+    return result
+
+
+def cost(policy, n_adaptation: int) -> dict[str, Any]:
+    """Trainable parameters (``parameter_report``) and adapter bytes for T tasks."""
+    report = policy.parameter_report()
+    tasks = sorted({n_adaptation, *MEMORY_TASKS})
+    return {"total_params": report.total, "trainable_params": report.trainable, "adapter_params": report.adapters,
+            "trainable_by_module": report.by_module, "adapter_numel_per_task": policy.adapter_numel,
+            "adapter_bytes": {str(t): policy.adapter_bytes(t) for t in tasks}, "rank": policy.config.rank}
+
+
+# ---------------------------------------------------------------------------------------------- the benchmark
+
+
+def run(args) -> int:
+    from hyperpolicy.runs import RunDir
+    from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
+    from hyperpolicy.vla.train import VLATrainConfig, load_vla_run
+
+    t_start = time.perf_counter()
+    machine = start_machine_record()
+    work, docs = Path(args.work), Path(args.docs)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise ValueError(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
+    shots = parse_int_list(args.shots, "--shots")
+    for flag, value in (("--seeds", args.seeds), ("--steps", args.steps), ("--eval-episodes", args.eval_episodes),
+                        ("--source-episodes", args.source_episodes), ("--batch-size", args.batch_size),
+                        ("--source-steps", args.source_steps), ("--collect-workers", args.collect_workers)):
+        if value < 1:
+            raise ValueError(f"{flag} must be >= 1, got {value}")
+    if args.forgetting_tasks < 0:
+        raise ValueError(f"--forgetting-tasks must be >= 0, got {args.forgetting_tasks}")
+    # ---- SPLIT
+    groups = task_groups(args)
+    overrides = parse_overrides(args.policy_overrides, methods)
+    source_run = Path(args.source) if args.source else work / "runs" / "source"
+    check_settings(work, {"split": {k: list(v) for k, v in groups.items() if k != "forgetting"},
+                          "shots": shots, "source": str(args.source) if args.source else None,
+                          "source_episodes": args.source_episodes, "source_steps": args.source_steps,
+                          "image_size": args.image_size, "camera": args.camera, "steps": args.steps,
+                          "batch_size": args.batch_size, "lr": args.lr, "policy_overrides": overrides})
+    timings_path = work / "train_seconds.json"
+    timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
+
+    def timed(name: str, out: Path, fn) -> None:
+        reused, t0 = RunDir(out).is_complete(), time.perf_counter()
+        try:
+            fn()
+        finally:  # an interrupted call's training time counts too (the run resumes from its checkpoint)
+            if not reused:
+                timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
+                atomic_write_json(timings_path, timings)
+
+    # ---- DATA + SOURCE
+    if args.source:
+        raw = RunDir(source_run).require_kind("vla", "a VLA run (--source)")
+        if raw.get("policy") != "monolithic":
+            raise BenchSettingsError(f"{RunDir(source_run).config_path}: policy is {raw.get('policy')!r}; --source "
+                                     f"needs a 'monolithic' VLA run")
+        if not RunDir(source_run).is_complete():
+            print(f"[bench] {source_run}: not finished; adapting its newest checkpoint")
+    else:
+        src_data = collect(work / "demos" / "source", groups["source"], args.source_episodes, args)
+        src_cfg = VLATrainConfig.preset_config(
+            "cpu", data=str(src_data), policy="monolithic", policy_overrides=overrides["source"],
+            steps=args.source_steps, batch_size=64 if args.source_steps >= 200 else args.batch_size,
+            warmup_steps=min(200, max(1, args.source_steps // 10)),
+            checkpoint_every=max(1, min(200, args.source_steps)), progress=not args.no_progress)
+        timed("source", source_run, lambda: train_or_resume(src_cfg, source_run, None))
+    source = load_vla_run(source_run)
+    text = source.policy.text
+    target = collect(work / "demos" / "target", groups["adaptation"], max(shots), args)
+
+    results: dict[str, Any] = {"source": {"run": str(source_run), "step": source.step}}
+    envs: dict = {}  # Meta-World envs made once and shared by every in-process evaluation
+    try:
+        eval_groups = {"adaptation": groups["adaptation"], "unseen": groups["unseen"], "source": groups["forgetting"]}
+        # ---- EVAL of the source VLA (the reference: no adaptation)
+        for g, tasks in eval_groups.items():
+            if tasks:
+                results["source"][g] = evaluate(source_run, g, tasks, args, work, source, envs)["mean_success"]
+        # ---- ADAPT + EVAL
+        for method in methods:
+            res = results.setdefault(method, {"runs": {}})
+            for k in shots:
+                for seed in range(args.seeds):
+                    name = f"{method}_k{k}_s{seed}"
+                    run_dir = work / "runs" / name
+                    cfg = VLATrainConfig.preset_config(
+                        "cpu", data=str(target), policy=method, pretrained=str(source_run),
+                        policy_overrides=overrides[method], episodes_per_task=k, seed=seed, steps=args.steps,
+                        batch_size=args.batch_size, lr=args.lr, warmup_steps=min(50, max(1, args.steps // 10)),
+                        checkpoint_every=max(1, min(100, args.steps)), keep_checkpoints=1,
+                        progress=not args.no_progress)
+                    timed(name, run_dir, lambda cfg=cfg, run_dir=run_dir: train_or_resume(cfg, run_dir, text))
+                    run = load_vla_run(run_dir, text=text)
+                    entry: dict[str, Any] = {"run": str(run_dir), "steps": run.step, "train_seconds": timings.get(name)}
+                    for g, tasks in eval_groups.items():
+                        if not tasks or (g != "adaptation" and not ZERO_SHOT[method]):
+                            entry[g] = None
+                            continue
+                        ev = evaluate(run_dir, g, tasks, args, work, run, envs)
+                        entry[g] = ev["mean_success"]
+                        entry[f"{g}_tasks"] = {t: r["success"] for t, r in ev["tasks"].items()}
+                    res["runs"][name] = entry
+                    if "cost" not in res:
+                        res["cost"] = cost(run.policy, len(groups["adaptation"]))
+                    print(f"[bench] {name}: adaptation {entry['adaptation']:.2f}, unseen "
+                          f"{_fmt(entry['unseen'])}, source {_fmt(entry['source'])}")
+            for k in shots:
+                runs = [r for n, r in res["runs"].items() if f"_k{k}_" in n]
+                res[f"k{k}"] = {g: _mean([r[g] for r in runs]) for g in GROUPS}
+                res[f"k{k}"]["adaptation_std"] = float(np.std([r["adaptation"] for r in runs]))
+    finally:
+        for env in envs.values():
+            env.close()
+    # ---- REPORT
+    payload = {
+        "command": command_line(args),
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
+        "machine": end_machine_record(machine),
+        "settings": {"split": args.split, "tasks": {k: list(v) for k, v in groups.items()}, "shots": shots,
+                     "seeds": args.seeds, "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
+                     "source_steps": args.source_steps, "source_episodes": args.source_episodes,
+                     "image_size": args.image_size, "camera": args.camera, "preset": "cpu",
+                     "policy_overrides": overrides, "eval_episodes_per_task": args.eval_episodes,
+                     "eval_seed": args.eval_seed, "eval_max_steps": args.eval_max_steps, "action_mode": "first"},
+        "methods": methods,
+        "results": results,
+        "targets": targets(results, methods, shots),
+        "minutes_this_invocation": (time.perf_counter() - t_start) / 60,
+    }
+    docs.mkdir(parents=True, exist_ok=True)
+    plot(payload, docs / "hyperlora.png")
+    atomic_write_text(docs / "hyperlora.md", markdown(payload))
+    atomic_write_json(docs / "hyperlora.json", payload)
+    if args.json:
+        atomic_write_json(args.json, payload)
+    print(f"[bench] wrote {docs / 'hyperlora.md'}, {docs / 'hyperlora.json'}, {docs / 'hyperlora.png'} "
+          f"in {payload['minutes_this_invocation']:.1f} min")
+    return 0
+
+
+def _mean(values: list[float | None]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _fmt(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
+
+
+def targets(results: dict, methods: list[str], shots: list[int]) -> dict[str, Any]:
+    """The issue's targets, computed from the numbers (None where a method was not run)."""
+    out: dict[str, Any] = {}
+    if "hyperlora" in methods and "mt-lora" in methods:
+        for k in (1, 5):
+            if k in shots:
+                h, m = results["hyperlora"][f"k{k}"]["adaptation"], results["mt-lora"][f"k{k}"]["adaptation"]
+                out[f"hyperlora_ge_mt_lora_k{k}"] = bool(h >= m)
+    if "hyperlora" in methods and "st-lora" in methods:
+        within = []
+        for k in shots:
+            h, s = results["hyperlora"][f"k{k}"]["adaptation"], results["st-lora"][f"k{k}"]["adaptation"]
+            within.append(bool(h >= 0.9 * s))
+        out["hyperlora_within_10pct_of_st_lora_every_k"] = all(within)
+        ch, cs = results["hyperlora"]["cost"]["adapter_bytes"], results["st-lora"]["cost"]["adapter_bytes"]
+        out["adapter_memory_ratio_hyperlora_to_st_lora"] = {t: ch[t] / cs[t] for t in ch}
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- the report
+
+
+def command_line(args) -> str:
+    parts = ["hyperpolicy", "bench", "hyperlora"]
+    for k, v in vars(args).items():
+        if k in ("func", "command", "bench") or v is None or v is False:
+            continue
+        parts.append(f"--{k.replace('_', '-')}")
+        if v is not True:
+            parts.append(shlex.quote(str(v)))
+    return " ".join(parts)
+
+
+def _bytes(n: int) -> str:
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.2f} {unit}"
+    return f"{n} B"
+
+
+def markdown(p: dict) -> str:
+    s, res, methods = p["settings"], p["results"], p["methods"]
+    tasks = s["tasks"]
+    src = res["source"]
+    lines = [
+        "# HyperLoRA vs MT-LoRA vs ST-LoRA: adapting a pretrained monolithic VLA (Meta-World, closed loop)", "",
+        f"Produced by `{p['command']}` on {p['date']}.", "",
+        f"Machine: {machine_markdown(p['machine'])}.", "",
+        f"Source: the monolithic VLA (`cpu` preset) pretrained on {len(tasks['source'])} tasks "
+        f"({src['step']:,} steps; `{src['run']}`). Adaptation: {len(tasks['adaptation'])} tasks outside MT10 with "
+        f"reliable scripted experts (split `{s['split']}`), K demonstrations each, {s['steps']:,} steps of batch "
+        f"{s['batch_size']} per run (LR {s['lr']:g}), {s['seeds']} seed(s); the base is frozen, adapters (or "
+        f"HyperLoRA's hypernetwork) and the action head are trained. Evaluation: new layouts (MT1 seed "
+        f"{s['eval_seed']}), {s['eval_episodes_per_task']} episode(s) per task, at most {s['eval_max_steps']} steps, "
+        f"first action of each chunk; {len(tasks['unseen'])} unseen tasks zero-shot, the first "
+        f"{len(tasks['forgetting'])} source tasks for forgetting. Mean success over tasks, then seeds.", "",
+        "| method | K | " + " | ".join(GROUP_LABELS[g] for g in GROUPS) + " |",
+        "| --- | ---: | " + " | ".join("---:" for _ in GROUPS) + " |",
+        f"| {LABELS['source']} | 0 | " + " | ".join(_fmt(src.get(g)) for g in GROUPS) + " |",
+    ]
+    for m in methods:
+        for k in s["shots"]:
+            r = res[m][f"k{k}"]
+            lines.append(f"| {LABELS[m]} | {k} | {_fmt(r['adaptation'])} ± {r['adaptation_std']:.2f} | "
+                         f"{_fmt(r['unseen'])} | {_fmt(r['source'])} |")
+    mem_tasks = list(res[methods[0]]["cost"]["adapter_bytes"])
+    lines += ["", "| method | rank | trainable params | adapter params per task | " +
+              " | ".join(f"adapter memory, T = {t}" for t in mem_tasks) + " |",
+              "| --- | ---: | ---: | ---: | " + " | ".join("---:" for _ in mem_tasks) + " |"]
+    for m in methods:
+        c = res[m]["cost"]
+        lines.append(f"| {LABELS[m]} | {c['rank']} | {c['trainable_params']:,} | {c['adapter_numel_per_task']:,} | "
+                     + " | ".join(_bytes(c["adapter_bytes"][t]) for t in mem_tasks) + " |")
+    lines += ["", "Adapter memory is what serving T tasks stores besides the frozen base and the action head "
+              "(float32): HyperLoRA its hypernetwork (constant in T), MT-LoRA its one adapter, ST-LoRA one adapter "
+              "per task. ST-LoRA has no adapter for unseen or source tasks (n/a)."]
+    t = p["targets"]
+    checks = []
+    for k in (1, 5):
+        if f"hyperlora_ge_mt_lora_k{k}" in t:
+            checks.append(f"HyperLoRA ≥ MT-LoRA at K = {k} on the adaptation tasks: "
+                          f"{'met' if t[f'hyperlora_ge_mt_lora_k{k}'] else 'missed'}")
+    if "hyperlora_within_10pct_of_st_lora_every_k" in t:
+        checks.append("HyperLoRA within 10 % of ST-LoRA at every K: "
+                      f"{'met' if t['hyperlora_within_10pct_of_st_lora_every_k'] else 'missed'}")
+    if checks:
+        lines += ["", "Targets (issue 12): " + "; ".join(checks) + "."]
+    lines += ["", "![success by K](hyperlora.png)", ""]
+    return "\n".join(lines) + "\n"
+
+
+def plot(p: dict, path: Path) -> None:
+    """Success against K, one panel per task group, one line per method (the source VLA as a dashed line)."""
+    from matplotlib.figure import Figure
+
+    s, res = p["settings"], p["results"]
+    fig = Figure(figsize=(10.5, 3.4))
+    for i, g in enumerate(GROUPS):
+        ax = fig.add_subplot(1, 3, i + 1)
+        for m in p["methods"]:
+            ys = [res[m][f"k{k}"][g] for k in s["shots"]]
+            if all(y is None for y in ys):
+                continue
+            ax.plot(s["shots"], [np.nan if y is None else y for y in ys], marker="o", label=LABELS[m])
+        if res["source"].get(g) is not None:
+            ax.axhline(res["source"][g], ls="--", color="grey", label=LABELS["source"])
+        ax.set_xscale("log")
+        ax.set_xticks(s["shots"], [str(k) for k in s["shots"]])
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlabel("K demonstrations per adaptation task")
+        ax.set_title(GROUP_LABELS[g], fontsize=9)
+        if i == 0:
+            ax.set_ylabel("success")
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    tmp.replace(path)
