@@ -252,3 +252,21 @@ def test_k_shot_selection_is_the_first_k_episodes_of_every_task_with_their_stati
     assert torch.equal(policy.action_mean, ds.stats[keys.ACTION]["mean"])
     with pytest.raises(ValueError, match="episodes_per_task"):
         VLATrainConfig(data=str(root), episodes_per_task=0)
+
+
+def test_lora_export_takes_an_adapted_run(data, runs, tiny_text, tmp_path, capsys):
+    from hyperpolicy.nn.peft_format import ADAPTER_WEIGHTS
+
+    out = train(adapt_cfg(data, runs, "hyperlora", steps=3), tmp_path / "hl", log=quiet, text=tiny_text)
+    sentence = "Press the button."
+    assert main(["lora", "export", "--run", str(out), "--instruction", sentence, "--out", str(tmp_path / "peft")]) == 0
+    saved = load_file(str(tmp_path / "peft" / ADAPTER_WEIGHTS))
+    policy = load_vla_run(out, text=tiny_text).policy  # the EMA weights, as evaluation uses them
+    for path, (a, b) in policy.task_adapters(sentence).items():
+        assert torch.equal(saved[f"base_model.model.{path}.lora_A.weight"], a)
+        assert torch.equal(saved[f"base_model.model.{path}.lora_B.weight"], b)
+    capsys.readouterr()
+    assert main(["lora", "export", "--run", str(runs["monolithic"]), "--instruction", sentence,
+                 "--out", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert "a 'monolithic' policy has no LoRA adapters" in err and not (tmp_path / "none").exists()

@@ -21,8 +21,8 @@ def register(subparsers) -> None:
 
     p = sub.add_parser("export", help="write one task's adapters as a PEFT LoRA folder")
     p.add_argument("--run", type=Path, required=True,
-                   help="a policy folder (save_pretrained: config.json + model.safetensors) or a run holding one "
-                        "(RUN/policy, or the run's last checkpoint)")
+                   help="a vla train run of an adapted policy (its EMA weights), a policy folder (save_pretrained: "
+                        "config.json + model.safetensors) or a run holding one (RUN/policy, or its last checkpoint)")
     p.add_argument("--instruction", required=True, help="the task's instruction")
     p.add_argument("--out", type=Path, required=True, help="new folder for the PEFT adapter (must not exist)")
     p.set_defaults(func=_export)
@@ -59,22 +59,29 @@ def _export(args: argparse.Namespace) -> int:
         raise CLIError("--instruction: empty")
     if args.out.exists():
         raise CLIError(f"--out {args.out}: already exists; choose a new folder")
-    folder = policy_folder(args.run)
-
     from hyperpolicy.runs.errors import CheckpointError
+    from hyperpolicy.runs.layout import RunDir
     from hyperpolicy.vla.errors import ModelFolderError
-    from hyperpolicy.vla.policies import load_policy
+    from hyperpolicy.vla.policies import POLICIES, load_policy
     from hyperpolicy.vla.policies.common import read_pretrained_config
     from hyperpolicy.vla.policies.hyperlora import AdaptedVLA
 
+    adapted = sorted(k for k, v in POLICIES.items() if issubclass(v, AdaptedVLA))
     try:
-        kind, _ = read_pretrained_config(folder)
-        from hyperpolicy.vla.policies import POLICIES
+        rd = RunDir(args.run)
+        if rd.exists() and rd.kind() == "vla":  # a vla train run: its EMA policy at the newest checkpoint
+            from hyperpolicy.vla.train import load_vla_run
 
-        if kind not in POLICIES or not issubclass(POLICIES[kind], AdaptedVLA):
-            adapted = sorted(k for k, v in POLICIES.items() if issubclass(v, AdaptedVLA))
-            raise CLIError(f"{folder}: a '{kind}' policy has no LoRA adapters (expected one of {adapted})")
-        policy = load_policy(folder)
+            kind = rd.read_config().get("policy")
+            if kind not in adapted:
+                raise CLIError(f"{rd.config_path}: a '{kind}' policy has no LoRA adapters (expected one of {adapted})")
+            policy = load_vla_run(rd.path).policy
+        else:
+            folder = policy_folder(args.run)
+            kind, _ = read_pretrained_config(folder)
+            if kind not in adapted:
+                raise CLIError(f"{folder}: a '{kind}' policy has no LoRA adapters (expected one of {adapted})")
+            policy = load_policy(folder)
         assert isinstance(policy, AdaptedVLA)
         out = policy.export_peft(args.out, args.instruction)
     except (CheckpointError, ModelFolderError, ValueError) as e:
