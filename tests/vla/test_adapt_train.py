@@ -7,6 +7,7 @@ not in the checkpoints, save/load and a bit-identical resume, evaluation (one HN
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -135,6 +136,22 @@ def test_an_adapted_run_resumes_bit_identically(name, data, runs, tiny_text, tmp
     batch = full_batch(data)
     x, y = (load_vla_run(o, text=tiny_text).policy for o in (straight, resumed))
     assert torch.equal(x.predict_action_chunk(batch), y.predict_action_chunk(batch))
+
+
+def test_a_resume_keeps_its_base_when_the_pretrained_run_has_moved_on(data, runs, tiny_text, tmp_path):
+    import shutil
+
+    source = shutil.copytree(runs["monolithic"], tmp_path / "source")
+    shutil.rmtree(source / "pretrained", ignore_errors=True)
+    cfg = dataclasses.replace(adapt_cfg(data, runs, "mt-lora", steps=4), pretrained=str(source))
+    half = train(cfg, tmp_path / "half", log=quiet, max_steps=2, text=tiny_text)
+    base = json.loads((half / "config.json").read_text())["policy_config"]["base"]
+    assert base == str(source / "pretrained" / "step_0000004")
+    assert main(["vla", "train", "--out", str(source), "--resume", "--steps", "6"]) == 0  # the source trains on
+    assert RunDir(source).last_checkpoint().name == "step_0000006"
+    train(cfg, half, resume=True, log=quiet, text=tiny_text)
+    assert RunDir(half).is_complete() and load_vla_run(half, text=tiny_text).policy.config.base == base
+    assert not (source / "pretrained" / "step_0000006").exists()
 
 
 def test_hyperlora_runs_are_evaluated_with_one_hn_call_per_episode(data, runs, tiny_text, tmp_path):

@@ -336,13 +336,22 @@ def pretrained_folder(run: str | Path, kind: str, text: TextEncoder | None = Non
     return folder, source.policy.text
 
 
-def prepare(cfg: VLATrainConfig, text: TextEncoder | None = None) -> tuple[DemoDataset, VLAPolicy, dict[str, Any]]:
+def prepare(cfg: VLATrainConfig, text: TextEncoder | None = None, policy_config: dict[str, Any] | None = None
+            ) -> tuple[DemoDataset, VLAPolicy, dict[str, Any]]:
     """The checked dataset, the new policy (seeded, with the dataset's statistics) and the run's env settings.
-    An adapting policy is built on the frozen policy of ``cfg.pretrained`` (:func:`pretrained_folder`)."""
+    An adapting policy is built on the frozen policy of ``cfg.pretrained`` (:func:`pretrained_folder`).
+    ``policy_config``: the policy config a run recorded (a resume: the architecture, and an adapted run's base
+    folder and hash, come from the run, not from the pretrained run's newest checkpoint)."""
     root = Path(cfg.data)
     cls = policy_class(cfg.policy)
     overrides = dict(cfg.policy_overrides)
     fields = data_fields(root, overrides)  # the dataset's widths and camera
+    if policy_config is not None:
+        try:
+            pcfg = config_from_dict(cls.config_class, policy_config, "the run's policy_config")
+        except (TypeError, ValueError) as e:
+            raise CheckpointError(str(e)) from e
+        return _build(cfg, cls, pcfg, root, text)
     if cls.adapts is not None:
         assert cfg.pretrained is not None  # VLATrainConfig checks it
         base, text = pretrained_folder(cfg.pretrained, cls.adapts, text)
@@ -354,6 +363,12 @@ def prepare(cfg: VLATrainConfig, text: TextEncoder | None = None) -> tuple[DemoD
         pcfg = make_config(cfg.policy, cfg.preset, **{**traits, **overrides, **fields})
     except TypeError as e:
         raise ValueError(f"policy_overrides: {e}") from e
+    return _build(cfg, cls, pcfg, root, text)
+
+
+def _build(cfg: VLATrainConfig, cls: type[VLAPolicy], pcfg, root: Path, text: TextEncoder | None
+           ) -> tuple[DemoDataset, VLAPolicy, dict[str, Any]]:
+    """The dataset, the seeded policy of config ``pcfg`` with the dataset's statistics, the env settings."""
     ds = open_dataset(root, pcfg.chunk_size, pcfg.image_key, cfg.paraphrase, cfg.episodes_per_task)
     torch.manual_seed(cfg.seed)
     if text is not None and text.name != pcfg.text_encoder:
@@ -384,7 +399,7 @@ def train(cfg: VLATrainConfig, out: str | Path, resume: bool = False, log: Calla
         if cfg.batch_size % world:
             raise ValueError(f"VLATrainConfig.batch_size {cfg.batch_size} is not divisible by the {world} ranks")
         device = resolve_device(cfg.device)
-        ds, policy, env = prepare(cfg, text)
+        ds, policy, env = prepare(cfg, text, rd.read_config().get("policy_config") if resume else None)
         policy.to(device)
         optimizer = torch.optim.AdamW(policy.param_groups(cfg.lr, cfg.weight_decay, cfg.head_weight_decay))
         base_lrs = [g["lr"] for g in optimizer.param_groups]
