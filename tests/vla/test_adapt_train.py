@@ -9,6 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -139,8 +143,6 @@ def test_an_adapted_run_resumes_bit_identically(name, data, runs, tiny_text, tmp
 
 
 def test_a_resume_keeps_its_base_when_the_pretrained_run_has_moved_on(data, runs, tiny_text, tmp_path):
-    import shutil
-
     source = shutil.copytree(runs["monolithic"], tmp_path / "source")
     shutil.rmtree(source / "pretrained", ignore_errors=True)
     cfg = dataclasses.replace(adapt_cfg(data, runs, "mt-lora", steps=4), pretrained=str(source))
@@ -287,3 +289,20 @@ def test_lora_export_takes_an_adapted_run(data, runs, tiny_text, tmp_path, capsy
                  "--out", str(tmp_path / "none")]) == 2
     err = capsys.readouterr().err
     assert "a 'monolithic' policy has no LoRA adapters" in err and not (tmp_path / "none").exists()
+
+
+def test_ddp_two_gloo_ranks_adapt_with_identical_parameters(data, runs, tmp_path):
+    source = tmp_path / "source"
+    shutil.copytree(runs["monolithic"], source)
+    shutil.rmtree(source / "pretrained", ignore_errors=True)  # both ranks find no export: rank 0 writes it
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "hyperpolicy",
+           *_argv(data, out, "hyperlora", "--pretrained", str(source), "--steps", "3", "--batch-size", "8",
+                  "--log-every", "1", "--policy-config", json.dumps(LORA["hyperlora"]))]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"},
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    check = json.loads((out / "ddp_check.json").read_text())
+    assert check["world_size"] == 2 and check["checksums"][0] == check["checksums"][1]
+    assert [r["step"] for r in RunDir(out).read_metrics()] == [1, 2, 3]
+    assert [p.name for p in (source / "pretrained").iterdir()] == ["step_0000004"]
