@@ -69,7 +69,8 @@ def _export(args: argparse.Namespace) -> int:
     adapted = sorted(k for k, v in POLICIES.items() if issubclass(v, AdaptedVLA))
     try:
         rd = RunDir(args.run)
-        if rd.exists() and rd.kind() == "vla":  # a vla train run: its EMA policy at the newest checkpoint
+        # a vla train run (its config.json has kind "vla"; a policy folder's has a policy "type"): its EMA policy
+        if rd.exists() and rd.read_config().get("kind") == "vla":
             from hyperpolicy.vla.train import load_vla_run
 
             kind = rd.read_config().get("policy")
