@@ -19,7 +19,8 @@ Acting (``action_mode``): ``first`` predicts a chunk every step and executes its
 predicts every step and averages, for the current step, the actions of every chunk that covers it (temporal
 ensembling, :class:`TemporalEnsembler`); ``chunk`` executes each chunk open-loop. HyperVLA calls its
 hypernetwork once per episode, at reset, from the instruction and the first frame (``HyperVLAPolicy.generate``),
-and then runs the generated specialist alone.
+and then runs the generated specialist alone; HyperLoRA generates the instruction's LoRA adapters once per
+episode and runs the adapted VLA with them (``VLAPolicy.episode_predictor``).
 
 Workers are ``spawn`` processes (safe with torch threads and GL contexts); scripts that call
 :func:`evaluate_vla` with ``workers > 1`` must guard their entry point with ``if __name__ == "__main__":``.
@@ -28,6 +29,7 @@ Workers are ``spawn`` processes (safe with torch threads and GL contexts); scrip
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 import traceback
@@ -134,24 +136,14 @@ def chunk_predictor(policy, instruction: str, first_frame: torch.Tensor
                     ) -> Callable[[torch.Tensor, torch.Tensor], np.ndarray]:
     """For one episode: ``predict(frame (1, 3, H, W), state (1, S)) -> chunk (K, A)`` in env units.
 
-    A policy with ``generate`` (HyperVLA) makes its specialist here, one HN call for the episode; the others
-    run their whole network at every step."""
-    generate = getattr(policy, "generate", None)
-    if generate is not None:
-        specialist = generate([instruction], first_frame)
+    The policy decides (``VLAPolicy.episode_predictor``): HyperVLA makes its specialist here and HyperLoRA its
+    instruction's adapters, one HN call for the episode; the others run their whole network at every step."""
+    episode = policy.episode_predictor(instruction, first_frame)
 
-        def predict(frame: torch.Tensor, state: torch.Tensor) -> np.ndarray:
-            return specialist(frame, state)[0].numpy()
+    def predict(frame: torch.Tensor, state: torch.Tensor) -> np.ndarray:
+        return episode(frame, state)[0].numpy()
 
-        return predict
-    key = policy.config.image_key
-
-    def predict_full(frame: torch.Tensor, state: torch.Tensor) -> np.ndarray:
-        batch = {key: frame, keys.context_key(key): first_frame, keys.OBS_STATE: state,
-                 keys.INSTRUCTION: [instruction]}
-        return policy.predict_action_chunk(batch)[0].numpy()
-
-    return predict_full
+    return predict
 
 
 def run_episode(policy, env, instruction: str, reset_seed: int, action_mode: str = "first",
@@ -222,22 +214,32 @@ def env_config(run: Run, cfg: VLAEvalConfig, task: str):
                            max_episode_steps=int(limit))
 
 
-def _run_items(run: Run, cfg: VLAEvalConfig, items: list[dict[str, Any]], report: Callable[[dict], None]) -> None:
-    """Run ``items`` (consecutive items of one task share an env) and ``report`` each result."""
+def _run_items(run: Run, cfg: VLAEvalConfig, items: list[dict[str, Any]], report: Callable[[dict], None],
+               envs: dict | None = None) -> None:
+    """Run ``items`` (consecutive items of one task share an env) and ``report`` each result. ``envs``: a cache
+    (env config -> env) that the caller owns and closes; envs are taken from it and added to it."""
     from hyperpolicy.envs.manipulation.metaworld_env import MetaWorldEnv
 
     env, env_task = None, None
     try:
         for item in items:
             if item["task"] != env_task:
-                if env is not None:
+                if env is not None and envs is None:
                     env.close()
-                env, env_task = MetaWorldEnv(env_config(run, cfg, item["task"])), item["task"]
+                env_cfg = env_config(run, cfg, item["task"])
+                key = json.dumps(dataclasses.asdict(env_cfg), sort_keys=True)
+                if envs is not None and key in envs:
+                    env = envs[key]
+                else:
+                    env = MetaWorldEnv(env_cfg)
+                    if envs is not None:
+                        envs[key] = env
+                env_task = item["task"]
             res = run_episode(run.policy, env, item["instruction"], item["reset_seed"], cfg.action_mode,
                               cfg.ensemble_decay)
             report({**item, **res})
     finally:
-        if env is not None:
+        if env is not None and envs is None:
             env.close()
 
 
@@ -286,12 +288,14 @@ def _run_parallel(run_path: str, cfg: VLAEvalConfig, items: list[dict[str, Any]]
 
 
 def evaluate_vla(run_dir: str | Path, cfg: VLAEvalConfig, run: Run | None = None,
-                 log: Callable[[str], None] = print) -> dict[str, Any]:
+                 log: Callable[[str], None] = print, envs: dict | None = None) -> dict[str, Any]:
     """Success per task and its mean for the VLA run in ``run_dir`` (see the module docstring).
 
     Returns {"tasks": {task: {"success", "episodes", "successes", "mean_length", "seen", "instructions"}},
     "mean_success", "mean_success_seen", "mean_success_unseen", settings...}. ``run`` reuses a loaded run
-    (in-process episodes, ``workers`` 1)."""
+    (in-process episodes, ``workers`` 1). ``envs`` (in-process episodes only): a cache of Meta-World envs that the
+    caller owns and closes, shared by several calls (making an env takes ~4 s here; an episode does not depend on
+    the env's history, as ``reset`` reseeds everything)."""
     from tqdm import tqdm
 
     from hyperpolicy.vla.train import load_vla_run
@@ -319,7 +323,7 @@ def evaluate_vla(run_dir: str | Path, cfg: VLAEvalConfig, run: Run | None = None
     t0 = time.perf_counter()
     try:
         if workers <= 1:
-            _run_items(run, cfg, items, report)
+            _run_items(run, cfg, items, report, envs)
         else:
             _run_parallel(str(run.path), cfg, items, workers, report)
     finally:
@@ -344,7 +348,7 @@ def evaluate_vla(run_dir: str | Path, cfg: VLAEvalConfig, run: Run | None = None
             "ensemble_decay": cfg.ensemble_decay, "instruction_source": source, "workers": workers,
             "env": {k: env.get(k) for k in ("camera", "image_size")} | {
                 "max_episode_steps": env_config(run, cfg, cfg.tasks[0]).max_episode_steps},
-            "hn_calls_per_episode": 1 if hasattr(run.policy, "generate") else 0,
+            "hn_calls_per_episode": run.policy.hn_calls_per_episode,
             "tasks": per_task, "mean_success": mean(cfg.tasks),
             "mean_success_seen": mean([t for t in cfg.tasks if t in seen_tasks]),
             "mean_success_unseen": mean([t for t in cfg.tasks if t not in seen_tasks]), "seconds": seconds}
