@@ -102,3 +102,19 @@ def test_the_committed_split_is_disjoint_and_outside_mt10():
     rel = json.loads(RELIABILITY_FILE.read_text())["tasks"]
     assert all(rel[t]["success_rate"] >= 0.9 for t in (*split.adaptation, *split.unseen))
     assert set(rel) == {t for t in rel if t not in MT10} and len(rel) == 40
+
+
+def test_targets_are_not_judged_when_the_source_learned_nothing():
+    import copy
+    import json
+    from pathlib import Path
+
+    from hyperpolicy.bench.hyperlora import markdown
+
+    p = json.loads((Path(__file__).resolve().parents[2] / "docs/results/hyperlora.json").read_text())
+    p["results"]["source"]["source"] = 0.0
+    assert "Targets (issue 12): not judged" in markdown(p)
+    learned = copy.deepcopy(p)
+    learned["results"]["source"]["source"] = 0.5
+    text = markdown(learned)
+    assert "not judged" not in text and "HyperLoRA ≥ MT-LoRA at K = 1 on the adaptation tasks" in text

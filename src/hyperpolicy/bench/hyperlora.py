@@ -447,7 +447,11 @@ def markdown(p: dict) -> str:
     if "hyperlora_within_10pct_of_st_lora_every_k" in t:
         checks.append("HyperLoRA within 10 % of ST-LoRA at every K: "
                       f"{'met' if t['hyperlora_within_10pct_of_st_lora_every_k'] else 'missed'}")
-    if checks:
+    if not src.get("source"):  # the source VLA solves none of its own tasks: nothing was learned to adapt
+        lines += ["", "Targets (issue 12): not judged. The source VLA succeeds on none of its own tasks at this "
+                  "scale, so this run measures nothing about adaptation (a smoke-scale run; ties between methods "
+                  "here mean nothing)."]
+    elif checks:
         lines += ["", "Targets (issue 12): " + "; ".join(checks) + "."]
     lines += ["", "![success by K](hyperlora.png)", ""]
     return "\n".join(lines) + "\n"
