@@ -103,8 +103,41 @@ def test_generated_robots_compile_and_follow_unimal_naming(robots):
 
 def test_generated_robots_stand_at_reset(robots):
     for r in robots:
-        ok, h0, h1 = standing_check(r, duration=0.5, ratio=0.5)
-        assert ok and h1 > 0.5 * h0, (r.name, h0, h1)
+        ok, h0, h1 = standing_check(r)
+        assert ok and h1 > 0.6 * h0, (r.name, h0, h1)
+
+
+def test_generated_robots_stand_in_the_flat_env_under_zero_torque(robots):
+    # A robot that falls under its own weight cannot learn to walk before it learns to stand; with the
+    # old 0.5 s unperturbed check, 9 of 12 generated robots fell within 100 control steps here.
+    from hyperpolicy.envs.locomotion.env import LocomotionEnv
+
+    fallen = []
+    for r in robots:
+        env = LocomotionEnv(r, "flat", episode_length=300)
+        env.reset(seed=0)
+        for t in range(300):
+            _, _, terminated, _, _ = env.step(np.zeros(env.action_space.shape, np.float32))
+            if terminated:
+                fallen.append((r.name, t))
+                break
+    assert len(fallen) <= 1, fallen
+
+
+def test_standing_check_rejects_a_robot_balanced_on_an_unstable_equilibrium():
+    # one thin vertical leg under the torso: it stands unperturbed, the perturbed trial tips it over
+    from hyperpolicy.morphology.design.generator import torso_only
+    from hyperpolicy.morphology.mjcf import with_inertia
+    from hyperpolicy.morphology.tree import Geom, Joint, Limb
+
+    base = torso_only("pole", 500.0, DesignConfig())
+    leg = Limb(name="limb/1", parent=0, pos=(0.0, 0.0, -0.1), quat=(1.0, 0.0, 0.0, 0.0),
+               geoms=(Geom(name="limb/1", type="capsule", size=(0.02, 0.3), pos=(0.0, 0.0, -0.3), density=500.0),),
+               joints=(Joint(name="limbx/1", axis=(1.0, 0.0, 0.0), pos=(0.0, 0.0, 0.0),
+                             range=(-1.0, 1.0), gear=150.0, actuator="limbx/1"),))
+    pole = with_inertia(base.replace(limbs=(base.limbs[0], leg)))
+    assert standing_check(pole, noise=0.0, trials=1)[0] is True
+    assert standing_check(pole)[0] is False
 
 
 def test_generated_robots_are_symmetric(robots):

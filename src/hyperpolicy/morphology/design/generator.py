@@ -49,7 +49,8 @@ def _grow_one(name: str, rng: np.random.Generator, config: DesignConfig) -> Morp
             break  # stuck: keep what we have if it is big enough
     if morph.num_limbs - 1 < config.min_limbs:
         return None
-    if config.require_standing and not standing_check(morph, config.standing_time, config.standing_ratio)[0]:
+    if config.require_standing and not standing_check(morph, config.standing_time, config.standing_ratio,
+                                                              noise=config.standing_noise)[0]:
         return None
     return morph
 

@@ -301,19 +301,39 @@ def mirror_problems(morph: Morphology, groups: list[tuple[int, ...]] | None = No
 # ---------------------------------------------------------------------------------------------------
 # simulation check
 # ---------------------------------------------------------------------------------------------------
-def standing_check(morph: Morphology, duration: float = 0.5, ratio: float = 0.5) -> tuple[bool, float, float]:
-    """Place the robot on a floor (lowest point touching it), simulate ``duration`` seconds with zero
-    control and report (torso height stayed > ratio * initial, initial height, final height)."""
-    placed = place_on_floor(morph, 0.0, 0.0)
+def standing_check(morph: Morphology, duration: float = 5.0, ratio: float = 0.6, *, clearance: float = 0.02,
+                   noise: float = 0.05, trials: int = 2) -> tuple[bool, float, float]:
+    """Does the robot stand at rest? Drop it from ``clearance`` above a floor (as the locomotion env
+    spawns it), perturb every joint by up to ``noise`` rad (trial 0 unperturbed, the others from a
+    fixed stream, so the result is deterministic), simulate ``duration`` seconds with zero control and
+    require the torso to stay above ``ratio`` x its initial height in every trial (and finite physics).
+
+    Returns (ok, initial height, final height of trial 0). Robots balanced on an unstable equilibrium
+    pass an unperturbed check and then fall in the env within a few control steps; the perturbed,
+    longer trials reject them.
+    """
+    placed = place_on_floor(morph, 0.0, clearance)
     model = mujoco.MjModel.from_xml_string(to_mjcf(placed, floor=True))
     data = mujoco.MjData(model)
     torso = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, placed.torso.name)
-    mujoco.mj_forward(model, data)
-    h0 = float(data.xpos[torso, 2])
-    lowest = h0
-    for _ in range(int(round(duration / model.opt.timestep))):
-        mujoco.mj_step(model, data)
-        lowest = min(lowest, float(data.xpos[torso, 2]))
-    h1 = float(data.xpos[torso, 2])
-    ok = bool(np.isfinite(data.qpos).all()) and lowest > ratio * h0
-    return ok, h0, h1
+    root_q = 7 if morph.root_type == "free" else 0  # joint coordinates start after the free root
+    rng = np.random.default_rng(0)
+    ok, h0_first, h1_first = True, 0.0, 0.0
+    for trial in range(max(1, trials)):
+        mujoco.mj_resetData(model, data)
+        if trial > 0 and model.nq > root_q:
+            data.qpos[root_q:] += rng.uniform(-noise, noise, model.nq - root_q)
+        mujoco.mj_forward(model, data)
+        h0 = float(data.xpos[torso, 2])
+        lowest = h0
+        for _ in range(int(round(duration / model.opt.timestep))):
+            mujoco.mj_step(model, data)
+            lowest = min(lowest, float(data.xpos[torso, 2]))
+            if lowest <= ratio * h0:
+                break
+        if trial == 0:
+            h0_first, h1_first = h0, float(data.xpos[torso, 2])
+        ok = ok and bool(np.isfinite(data.qpos).all()) and lowest > ratio * h0
+        if not ok:
+            break
+    return ok, h0_first, h1_first

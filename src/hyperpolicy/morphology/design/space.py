@@ -99,10 +99,13 @@ class DesignConfig:
     """Capsules closer than r1 + r2 - overlap_tol intersect."""
     require_standing: bool = True
     """Reject generated robots that collapse within ``standing_time`` under zero control."""
-    standing_time: float = 0.5
-    """Seconds simulated by the standing check."""
-    standing_ratio: float = 0.5
-    """The torso must stay above this fraction of its initial height in the standing check."""
+    standing_time: float = 5.0
+    """Seconds simulated by the standing check (250 control steps of the locomotion env)."""
+    standing_ratio: float = 0.6
+    """The torso must stay above this fraction of its initial height in the standing check (the flat
+    task ends an episode at 0.5, so this leaves a margin)."""
+    standing_noise: float = 0.05
+    """Joint perturbation (rad, uniform) of the standing check's perturbed trial."""
 
     def __post_init__(self):
         def fail(msg: str):
@@ -136,8 +139,8 @@ class DesignConfig:
         for name in ("mid_site_prob", "torso_site_prob", "standing_ratio"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 fail(f"{name} must be in [0, 1]")
-        if self.com_tol < 0 or self.overlap_tol < 0 or self.floor_clearance < 0:
-            fail("com_tol, overlap_tol and floor_clearance must be >= 0")
+        if self.com_tol < 0 or self.overlap_tol < 0 or self.floor_clearance < 0 or self.standing_noise < 0:
+            fail("com_tol, overlap_tol, floor_clearance and standing_noise must be >= 0")
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DesignConfig:
