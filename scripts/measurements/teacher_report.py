@@ -23,6 +23,8 @@ from hyperpolicy.rl.evaluate import evaluate_policy, load_run  # noqa: E402
 from hyperpolicy.runs import run_episodes, zero_action  # noqa: E402
 from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record  # noqa: E402
 
+MIN_ZERO_RETURN = 1.0
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -39,8 +41,9 @@ def main() -> None:
     for name, files in sets.items():
         teacher = evaluate_policy(run, list(files), episodes=args.episodes, deterministic=True)
         zero = run_episodes(zero_action, list(files), run.task, run.task_overrides, args.episodes)
-        rows[name] = {"teacher": teacher, "zero_action": zero,
-                      "ratio": teacher["mean_return"] / zero["mean_return"]}
+        # robots that stand still under zero torque return about 0 (either sign): a ratio to that is undefined
+        ratio = teacher["mean_return"] / zero["mean_return"] if zero["mean_return"] > MIN_ZERO_RETURN else None
+        rows[name] = {"teacher": teacher, "zero_action": zero, "ratio": ratio}
     machine = end_machine_record(machine)
     docs = Path(args.docs)
     docs.mkdir(parents=True, exist_ok=True)
@@ -61,14 +64,23 @@ def main() -> None:
              "| --- | ---: | ---: | ---: | ---: | ---: | --- |"]
     for name, r in rows.items():
         want_ratio, want_abs = targets[name]
-        met = r["ratio"] >= want_ratio and (want_abs is None or r["teacher"]["mean_return"] >= want_abs)
+        ret = r["teacher"]["mean_return"]
+        abs_ok = want_abs is None or ret >= want_abs
+        if r["ratio"] is None:  # only the absolute target can be judged
+            met = ("yes" if abs_ok else "no") if want_abs else "n/a (ratio undefined)"
+        else:
+            met = "yes" if r["ratio"] >= want_ratio and abs_ok else "no"
         label = {"train": "12 training robots", "test": "6 held-out robots (unseen topology)"}[name]
-        lines.append(f"| {label} | {r['teacher']['mean_return']:.1f} | {r['zero_action']['mean_return']:.1f} | "
-                     f"{r['ratio']:.2f} | >= {want_ratio} | {'>= ' + str(want_abs) if want_abs else '-'} | "
-                     f"{'yes' if met else 'no'} |")
+        ratio = "undefined" if r["ratio"] is None else f"{r['ratio']:.2f}"
+        lines.append(f"| {label} | {ret:.1f} | {r['zero_action']['mean_return']:.1f} | "
+                     f"{ratio} | >= {want_ratio} | {'>= ' + str(want_abs) if want_abs else '-'} | {met} |")
     lengths = ", ".join(f"{name} {r['teacher']['mean_length']:.0f} / {r['zero_action']['mean_length']:.0f}"
                         for name, r in rows.items())
-    lines += ["", f"Mean episode length (teacher / zero action): {lengths}.", "",
+    lines += ["", f"Mean episode length (teacher / zero action): {lengths}.",
+              f"A ratio is given only where the zero-action return exceeds {MIN_ZERO_RETURN:g}: the generated robots "
+              "stand under zero torque (the generator's standing check), so the no-torque robot returns about 0, of "
+              "either sign, and a ratio to it means nothing; there only the absolute target (500 = 0.5 m/s) is judged.",
+              "",
               "![learning curve](teacher_curve.png)", ""]
     (docs / "teacher.md").write_text("\n".join(lines))
     print("\n".join(lines))
