@@ -83,7 +83,8 @@ def test_quickstart_tiny_reports_what_it_ran_and_resumes(tmp_path, capsys):
     # the report's reading is computed from these numbers, and the machine is read from the machine
     report = (out / "report.md").read_text()
     t, z = res["returns"]["teacher"]["train"], res["returns"]["zero_action"]["train"]
-    assert f"the teacher returns {t:.1f} and a robot applying no torque {z:.1f} ({t / z:.2f}x)" in report
+    tail = f"({t / z:.2f}x)" if z > 1.0 else "(it stands still, so no ratio)"
+    assert f"the teacher returns {t:.1f} and a robot applying no torque {z:.1f} {tail}" in report
     assert res["machine"]["logical_cores"] >= 1 and "loadavg_end" in res["machine"]
     assert res["specialist_cost"]["flops"] < res["teacher_cost"]["flops_counter"]
     # --resume reuses the finished data and student

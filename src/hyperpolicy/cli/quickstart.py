@@ -136,8 +136,11 @@ def run(args) -> int:
 def _reading(res: dict) -> str:
     """What the returns say, computed from them: teacher and specialist against the no-torque reference."""
     z, t, s = res["zero_action"]["train"], res["teacher"]["train"], res["specialist"]["train"]
+    # generated robots stand under zero torque, so z is about 0 (either sign): a ratio only where it means something
     parts = [f"On the training robots the teacher returns {t:.1f} and a robot applying no torque {z:.1f} "
-             f"({t / z:.2f}x)" if z > 0 else f"On the training robots the teacher returns {t:.1f}, zero action {z:.1f}"]
+             f"({t / z:.2f}x)" if z > 1.0 else
+             f"On the training robots the teacher returns {t:.1f} and a robot applying no torque {z:.1f} "
+             "(it stands still, so no ratio)"]
     parts.append(f"the specialist returns {s:.1f} ({s / t:.0%} of the teacher)" if t > 0 else
                  f"the specialist returns {s:.1f}")
     return "; ".join(parts) + ". docs/results/hyperdistill.md also measures imitation (KL to the teacher)."
