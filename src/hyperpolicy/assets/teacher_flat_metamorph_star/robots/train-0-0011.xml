@@ -12,31 +12,31 @@
     <material name="self" rgba=".7 .5 .3 1" />
   </asset>
   <worldbody>
-    <body name="torso/0" pos="0.0 0.0 0.368198052" quat="1.0 0.0 0.0 0.0">
+    <body name="torso/0" pos="0.0 0.0 0.1" quat="1.0 0.0 0.0 0.0">
       <freejoint name="root" />
-      <geom name="torso/0" type="sphere" size="0.1" pos="0.0 0.0 0.0" quat="1.0 0.0 0.0 0.0" density="600.0" friction="0.7 0.1 0.1" />
-      <body name="limb/0" pos="0.05 0.05 -0.070710678119" quat="1.0 0.0 0.0 0.0">
-        <joint name="limby/0" type="hinge" axis="-0.146446609406 0.853553390594 0.5" pos="-0.025 -0.025 0.035355339059" damping="1.0" stiffness="1.0" armature="1.0" range="0.0 0.5235987755982988" />
-        <geom name="limb/0" type="capsule" size="0.05 0.175" pos="0.0875 0.0875 -0.123743686708" quat="0.382683432365 -0.653281482438 0.653281482438 0.0" density="800.0" friction="0.7 0.1 0.1" />
-        <body name="limb/3" pos="0.139644660941 0.210355339059 -0.247487373416" quat="1.0 0.0 0.0 0.0">
-          <joint name="limbx/3" type="hinge" axis="0.5 0.5 -0.707106781187" pos="0.035355339059 -0.035355339059 0.0" damping="1.0" stiffness="1.0" armature="1.0" range="-1.0471975511965976 0.5235987755982988" />
-          <geom name="limb/3" type="capsule" size="0.05 0.125" pos="-0.088388347648 0.088388347648 0.0" quat="0.707106781187 -0.5 -0.5 0.0" density="800.0" friction="0.7 0.1 0.1" />
+      <geom name="torso/0" type="sphere" size="0.1" pos="0.0 0.0 0.0" quat="1.0 0.0 0.0 0.0" density="1000.0" friction="0.7 0.1 0.1" />
+      <body name="limb/0" pos="0.0 -0.1 0.0" quat="1.0 0.0 0.0 0.0">
+        <joint name="limby/0" type="hinge" axis="0.0 0.0 -1.0" pos="0.0 0.05 0.0" damping="1.0" stiffness="1.0" armature="1.0" range="-1.0471975511965976 0.0" />
+        <geom name="limb/0" type="capsule" size="0.05 0.175" pos="0.0 -0.175 0.0" quat="0.707106781187 0.707106781187 0.0 0.0" density="600.0" friction="0.7 0.1 0.1" />
+        <body name="limb/3" pos="-0.035355339059 -0.314644660941 0.0" quat="1.0 0.0 0.0 0.0">
+          <joint name="limbx/3" type="hinge" axis="0.5 0.5 -0.707106781187" pos="0.035355339059 -0.035355339059 0.0" damping="1.0" stiffness="1.0" armature="1.0" range="0.0 0.7853981633974483" />
+          <geom name="limb/3" type="capsule" size="0.05 0.125" pos="-0.088388347648 0.088388347648 0.0" quat="0.707106781187 -0.5 -0.5 0.0" density="600.0" friction="0.7 0.1 0.1" />
         </body>
       </body>
-      <body name="limb/1" pos="0.05 -0.05 -0.070710678119" quat="1.0 0.0 0.0 0.0">
-        <joint name="limby/1" type="hinge" axis="0.146446609406 0.853553390594 -0.5" pos="-0.025 0.025 0.035355339059" damping="1.0" stiffness="1.0" armature="1.0" range="0.0 0.5235987755982988" />
-        <geom name="limb/1" type="capsule" size="0.05 0.175" pos="0.0875 -0.0875 -0.123743686708" quat="0.382683432365 0.653281482438 0.653281482438 0.0" density="800.0" friction="0.7 0.1 0.1" />
-        <body name="limb/2" pos="0.139644660941 -0.210355339059 -0.247487373416" quat="1.0 0.0 0.0 0.0">
-          <joint name="limbx/2" type="hinge" axis="0.5 -0.5 -0.707106781187" pos="0.035355339059 0.035355339059 0.0" damping="1.0" stiffness="1.0" armature="1.0" range="-1.0471975511965976 0.5235987755982988" />
-          <geom name="limb/2" type="capsule" size="0.05 0.125" pos="-0.088388347648 -0.088388347648 0.0" quat="0.707106781187 0.5 -0.5 0.0" density="800.0" friction="0.7 0.1 0.1" />
+      <body name="limb/1" pos="0.0 0.1 0.0" quat="1.0 0.0 0.0 0.0">
+        <joint name="limby/1" type="hinge" axis="0.0 0.0 1.0" pos="0.0 -0.05 0.0" damping="1.0" stiffness="1.0" armature="1.0" range="-1.0471975511965976 0.0" />
+        <geom name="limb/1" type="capsule" size="0.05 0.175" pos="0.0 0.175 0.0" quat="0.707106781187 -0.707106781187 0.0 0.0" density="600.0" friction="0.7 0.1 0.1" />
+        <body name="limb/2" pos="-0.035355339059 0.314644660941 0.0" quat="1.0 0.0 0.0 0.0">
+          <joint name="limbx/2" type="hinge" axis="0.5 -0.5 -0.707106781187" pos="0.035355339059 0.035355339059 0.0" damping="1.0" stiffness="1.0" armature="1.0" range="0.0 0.7853981633974483" />
+          <geom name="limb/2" type="capsule" size="0.05 0.125" pos="-0.088388347648 -0.088388347648 0.0" quat="0.707106781187 0.5 -0.5 0.0" density="600.0" friction="0.7 0.1 0.1" />
         </body>
       </body>
     </body>
   </worldbody>
   <actuator>
-    <motor name="limby/0" joint="limby/0" gear="250.0" ctrlrange="-1.0 1.0" />
-    <motor name="limbx/3" joint="limbx/3" gear="200.0" ctrlrange="-1.0 1.0" />
-    <motor name="limby/1" joint="limby/1" gear="250.0" ctrlrange="-1.0 1.0" />
-    <motor name="limbx/2" joint="limbx/2" gear="200.0" ctrlrange="-1.0 1.0" />
+    <motor name="limby/0" joint="limby/0" gear="300.0" ctrlrange="-1.0 1.0" />
+    <motor name="limbx/3" joint="limbx/3" gear="150.0" ctrlrange="-1.0 1.0" />
+    <motor name="limby/1" joint="limby/1" gear="300.0" ctrlrange="-1.0 1.0" />
+    <motor name="limbx/2" joint="limbx/2" gear="150.0" ctrlrange="-1.0 1.0" />
   </actuator>
 </mujoco>
