@@ -112,8 +112,11 @@ def test_bench_hyperdistill_tiny(tmp_path):
     assert f"| {teacher['flops_counter_regen'] / 1e6:.2f}M / {teacher['eager_us_regen']:.0f} |" in md
     assert p["targets"]["latency_ratio_thesis_teacher_eager_over_eager"] == pytest.approx(
         teacher["eager_us"] / hd["eager_us"])
-    ratio = p["teacher"]["train"] / p["zero_action"]["train"]
-    assert f"The teacher returns {ratio:.2f}x the zero-action return on the training robots" in md
+    t, z = p["teacher"]["train"], p["zero_action"]["train"]
+    expected = (f"The teacher returns {t / z:.2f}x the zero-action return on the training robots" if z > 1.0 else
+                f"The teacher returns {t:.1f} against {z:.1f} for robots applying no torque (they stand still) on "
+                "the training robots")
+    assert expected in md
     assert re.search(r"Machine: .*logical cores", md)
     for png in ("hyperdistill_returns.png", "hyperdistill_cost.png"):
         assert (docs / png).stat().st_size > 1000

@@ -372,6 +372,21 @@ def _fmt(v, d: int = 1) -> str:
     return f"{v:,.{d}f}"
 
 
+MIN_ZERO_RETURN = 1.0
+"""Below this zero-action return the no-torque robots stand still and a ratio to it means nothing."""
+
+
+def zero_action_reading(teacher: dict, zero: dict) -> str:
+    """'The teacher returns ...' against the no-torque robots, per robot set, as a ratio only where the
+    zero-action return exceeds :data:`MIN_ZERO_RETURN` (robots that slump forward), else both returns."""
+    parts = []
+    for k, where in (("train", "on the training robots"), ("test", "on the held-out robots")):
+        t, z = teacher[k], zero[k]
+        parts.append(f"{t / z:.2f}x the zero-action return {where}" if z > MIN_ZERO_RETURN else
+                     f"{t:.1f} against {z:.1f} for robots applying no torque (they stand still) {where}")
+    return "The teacher returns " + " and ".join(parts)
+
+
 def _markdown(p: dict, students: list[str]) -> str:
     from hyperpolicy.utils.machine import machine_markdown
 
@@ -451,11 +466,8 @@ def _markdown(p: dict, students: list[str]) -> str:
     z = p.get("zero_action")
     if z:
         lines.append(f"| zero action (no policy) | {_fmt(z['train'])} | {_fmt(z['test'])} | | |")
-        gain = {k: p["teacher"][k] / z[k] if z[k] > 0 else float("nan") for k in ("train", "test")}
-        lines += ["", f"**Reading these returns:** the reward is the torso's forward velocity, and a robot that "
-                  "applies no torque already collects the 'zero action' return by slumping from its spawn pose. "
-                  f"The teacher returns {gain['train']:.2f}x the zero-action return on the training robots and "
-                  f"{gain['test']:.2f}x on the held-out robots, after {s['teacher_steps']:,} PPO steps. Return "
+        lines += ["", "**Reading these returns:** the reward is the torso's forward velocity. " + zero_action_reading(
+                  p["teacher"], z) + f", after {s['teacher_steps']:,} PPO steps. Return "
                   "ratios between student and teacher measure distillation only as far as the teacher's return "
                   "exceeds the zero-action return; the direct measure is the imitation KL: KL(teacher || student) "
                   "over valid actuators on fresh teacher rollouts (1,000 transitions per robot, another seed) of "
