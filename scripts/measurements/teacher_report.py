@@ -81,7 +81,9 @@ def main() -> None:
               "stand under zero torque (the generator's standing check), so the no-torque robot returns about 0, of "
               "either sign, and a ratio to it means nothing; there only the absolute target (500 = 0.5 m/s) is judged.",
               "",
-              "![learning curve](teacher_curve.png)", ""]
+              "![learning curve](teacher_curve.png)", "",
+              "A rollout GIF is made separately with `hyperpolicy render-rollout` (docs/results/teacher_rollout.gif; "
+              "its command and return are noted under this table when it is regenerated).", ""]
     (docs / "teacher.md").write_text("\n".join(lines))
     print("\n".join(lines))
 
