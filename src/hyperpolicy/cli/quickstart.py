@@ -3,7 +3,7 @@
 1. generate the teacher's 12 training robots (seed 0, checked against the teacher's record) and held-out
    robots of unseen topology (seed 1, checked disjoint)
 2. load the shipped teacher (``hyperpolicy/assets/teacher_flat_metamorph_star``: a MetaMorph* trained by
-   ``hyperpolicy bench modumorph``, packed with ``hyperpolicy pack-run``; its training summary sits beside it)
+   ``hyperpolicy train``, packed with ``hyperpolicy pack-run``; the command is in its training summary)
 3. make PD robots (training robots + mutants) and collect teacher data
 4. distil a HyperDistill student
 5. export one specialist per held-out robot (``.npz``; the hypernetwork runs once per robot)
