@@ -83,7 +83,8 @@ def test_quickstart_tiny_reports_what_it_ran_and_resumes(tmp_path, capsys):
     # the report's reading is computed from these numbers, and the machine is read from the machine
     report = (out / "report.md").read_text()
     t, z = res["returns"]["teacher"]["train"], res["returns"]["zero_action"]["train"]
-    assert f"the teacher returns {t:.1f} and a robot applying no torque {z:.1f} ({t / z:.2f}x)" in report
+    tail = f"({t / z:.2f}x)" if z > 1.0 else "(it stands still, so no ratio)"
+    assert f"the teacher returns {t:.1f} and a robot applying no torque {z:.1f} {tail}" in report
     assert res["machine"]["logical_cores"] >= 1 and "loadavg_end" in res["machine"]
     assert res["specialist_cost"]["flops"] < res["teacher_cost"]["flops_counter"]
     # --resume reuses the finished data and student
@@ -111,8 +112,11 @@ def test_bench_hyperdistill_tiny(tmp_path):
     assert f"| {teacher['flops_counter_regen'] / 1e6:.2f}M / {teacher['eager_us_regen']:.0f} |" in md
     assert p["targets"]["latency_ratio_thesis_teacher_eager_over_eager"] == pytest.approx(
         teacher["eager_us"] / hd["eager_us"])
-    ratio = p["teacher"]["train"] / p["zero_action"]["train"]
-    assert f"The teacher returns {ratio:.2f}x the zero-action return on the training robots" in md
+    t, z = p["teacher"]["train"], p["zero_action"]["train"]
+    expected = (f"The teacher returns {t / z:.2f}x the zero-action return on the training robots" if z > 1.0 else
+                f"The teacher returns {t:.1f} against {z:.1f} for robots applying no torque (they stand still) on "
+                "the training robots")
+    assert expected in md
     assert re.search(r"Machine: .*logical cores", md)
     for png in ("hyperdistill_returns.png", "hyperdistill_cost.png"):
         assert (docs / png).stat().st_size > 1000

@@ -3,7 +3,7 @@
 1. generate the teacher's 12 training robots (seed 0, checked against the teacher's record) and held-out
    robots of unseen topology (seed 1, checked disjoint)
 2. load the shipped teacher (``hyperpolicy/assets/teacher_flat_metamorph_star``: a MetaMorph* trained by
-   ``hyperpolicy bench modumorph``, packed with ``hyperpolicy pack-run``; its training summary sits beside it)
+   ``hyperpolicy train``, packed with ``hyperpolicy pack-run``; the command is in its training summary)
 3. make PD robots (training robots + mutants) and collect teacher data
 4. distil a HyperDistill student
 5. export one specialist per held-out robot (``.npz``; the hypernetwork runs once per robot)
@@ -136,8 +136,11 @@ def run(args) -> int:
 def _reading(res: dict) -> str:
     """What the returns say, computed from them: teacher and specialist against the no-torque reference."""
     z, t, s = res["zero_action"]["train"], res["teacher"]["train"], res["specialist"]["train"]
+    # generated robots stand under zero torque, so z is about 0 (either sign): a ratio only where it means something
     parts = [f"On the training robots the teacher returns {t:.1f} and a robot applying no torque {z:.1f} "
-             f"({t / z:.2f}x)" if z > 0 else f"On the training robots the teacher returns {t:.1f}, zero action {z:.1f}"]
+             f"({t / z:.2f}x)" if z > 1.0 else
+             f"On the training robots the teacher returns {t:.1f} and a robot applying no torque {z:.1f} "
+             "(it stands still, so no ratio)"]
     parts.append(f"the specialist returns {s:.1f} ({s / t:.0%} of the teacher)" if t > 0 else
                  f"the specialist returns {s:.1f}")
     return "; ".join(parts) + ". docs/results/hyperdistill.md also measures imitation (KL to the teacher)."
