@@ -26,6 +26,7 @@ def bench(tmp_path_factory):
     argv = ["bench", "hypervla", "--tasks", "reach-v3", "--episodes-per-task", "2",
             "--image-size", str(SIZE), "--steps", "3", "--batch-size", "4", "--eval-episodes", "1",
             "--eval-max-steps", "15", "--workers", "1", "--policy-overrides", json.dumps(overrides),
+            "--ablations", "hv_no_image",
             "--work", str(tmp / "work"), "--docs", str(tmp / "docs"), "--json", str(tmp / "out.json"),
             "--no-progress"]
     assert main(argv) == 0
@@ -52,6 +53,27 @@ def test_it_writes_json_markdown_and_plot_with_every_method(bench):
         assert c["trainable_params"] > 0 and c["step_params"] > 0 and c["step_flops"] > 0
         assert c["hn_calls_per_episode"] == (1 if m == "hypervla" else 0)
         assert f"**{r['mean_success']:.2f}**" in md
+    for m in ("hypervla", "monolithic"):  # the policies that read the instruction: evaluated with paraphrases too
+        r = payload["methods"][m]
+        assert 0.0 <= r["mean_success_paraphrase"] <= 1.0
+        assert r["seeds"]["0"]["paraphrase_success"].keys() == r["success"].keys()
+        c = r["cost"]
+        assert c["step_latency_us"] > 0 and c["step_latency_onnx_us"] > 0, c.get("onnx_note")
+    assert payload["methods"]["base"]["mean_success_paraphrase"] is None
+    assert payload["methods"]["hypervla"]["cost"]["generation_latency_us"] > 0
+    abl = payload["methods"]["hv_no_image"]
+    assert abl["policy"] == "hypervla" and abl["seeds"]["0"]["config"]["policy_config"]["hn_first_image"] is False
+    assert "HyperVLA, HN without first image" in md
+    t = payload["targets"]
+    assert t["hypervla_mean_success"]["met"] == (payload["methods"]["hypervla"]["mean_success"] >= 0.70)
+    assert t["latency_ratio"]["ratio"] == pytest.approx(
+        payload["methods"]["hypervla"]["cost"]["step_latency_us"] / payload["methods"]["monolithic"]["cost"][
+            "step_latency_us"])
+    assert "## The issue's targets" in md
+    assert set(payload["trivial"]) == {"zero", "random"}
+    assert all(0.0 <= v["mean_success"] <= 1.0 for v in payload["trivial"].values()) and "zero action" in md
+    assert all(len(payload["methods"][m]["seeds"]["0"]["loss_curve"]) >= 1 for m in METHODS)
+    assert (tmp / "docs" / "hypervla_loss.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     hv, mono = payload["methods"]["hypervla"]["cost"], payload["methods"]["monolithic"]["cost"]
     # the specialist runs the vision encoder and the generated head only: fewer parameters than the HN holds
     assert hv["step_params"] < hv["trainable_params"] and hv["generated_params"] > 0
@@ -59,6 +81,31 @@ def test_it_writes_json_markdown_and_plot_with_every_method(bench):
     assert "1 (generates" in md
     assert (tmp / "docs" / "hypervla.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((tmp / "docs" / "hypervla.json").read_text()) == payload
+
+
+def test_the_state_observation_variant_reuses_the_demos_and_renders_nothing(bench, capsys):
+    from hyperpolicy.vla.evaluate import VLAEvalConfig, env_config
+    from hyperpolicy.vla.train import load_vla_run
+
+    tmp, argv, _ = bench
+    state = [a for a in argv]
+    for flag, value in (("--work", str(tmp / "work_state")), ("--docs", str(tmp / "docs_state")),
+                        ("--json", str(tmp / "state.json"))):
+        state[state.index(flag) + 1] = value
+    state[state.index("--ablations") + 1] = ""
+    state += ["--obs", "state", "--demos", str(tmp / "work" / "demos"), "--methods", "hypervla,base",
+              "--name", "hypervla_state", "--no-paraphrases"]
+    assert main(state) == 0
+    out = json.loads((tmp / "state.json").read_text())
+    assert out["settings"]["obs"] == "state" and set(out["methods"]) == {"hypervla", "base"}
+    for m in ("hypervla", "base"):
+        cfg = out["methods"][m]["seeds"]["0"]["config"]
+        assert cfg["policy_config"]["obs"] == "state" and cfg["data"] == str(tmp / "work" / "demos")
+        assert 0.0 <= out["methods"][m]["mean_success"] <= 1.0
+    assert not (tmp / "work_state" / "demos").exists()
+    run = load_vla_run(tmp / "work_state" / "runs" / "hypervla_s0")
+    assert env_config(run, VLAEvalConfig(tasks=("reach-v3",)), "reach-v3").render is False  # no camera needed
+    assert (tmp / "docs_state" / "hypervla_state.md").exists() and not (tmp / "docs_state" / "hypervla.md").exists()
 
 
 def test_a_second_invocation_reuses_data_runs_and_evaluations(bench, capsys):
@@ -69,7 +116,7 @@ def test_a_second_invocation_reuses_data_runs_and_evaluations(bench, capsys):
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert "demonstrations already collected" in out
-    for m in METHODS:
+    for m in (*METHODS, "hv_no_image"):
         assert f"{runs / f'{m}_s0'}: already trained (3 steps), reusing it" in out
         assert f"{m}_s0.json: already evaluated, reusing it" in out
     assert {p: p.stat().st_mtime_ns for p in runs.rglob("*") if p.is_file()} == before

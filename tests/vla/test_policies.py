@@ -448,3 +448,72 @@ def test_a_demo_dataset_batch_trains_every_policy(name, tiny_text, tmp_path):
     loss.backward()
     chunk = policy.eval().predict_action_chunk(batch)
     assert chunk.shape == (len(ds), 4, 4) and torch.isfinite(chunk).all()
+
+
+# ---- obs 'state': the simulator's state in place of the camera frame ----------------------------------------------
+
+ENV = keys.OBS_ENV_STATE
+STATE_TINY = {"obs": "state", "env_state_dim": 6, "state_tokens": 2, "state_token_dim": 8}
+
+
+def state_batch(B=8, seed=0, instructions=None):
+    """A batch without images: (B, 6) environment states whose first two values decide the target chunk."""
+    g = torch.Generator().manual_seed(seed)
+    env = torch.randn(B, 6, generator=g)
+    target = torch.stack([env[:, :2].repeat(1, 2)] * 4, 1)  # (B, K=4, A=4)
+    return {ENV: env, keys.context_key(ENV): torch.randn(B, 6, generator=g),
+            keys.OBS_STATE: torch.randn(B, 4, generator=g), keys.ACTION: target,
+            keys.ACTION_IS_PAD: torch.zeros(B, 4, dtype=torch.bool),
+            keys.INSTRUCTION: instructions or ["press the button", "open the door"] * (B // 2)}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_state_observation_policies_learn_from_the_state_and_save_exactly(name, tiny_text, tmp_path):
+    """obs 'state': no image is read (the batch has none), the state tokenizer standardises with the dataset's
+    statistics, the loss of a state-dependent target falls 10x in 150 steps, and save/load is exact."""
+    policy = tiny(name, tiny_text, **STATE_TINY)
+    assert policy.observation_key == ENV and policy.vision.num_tokens == 2
+    stats = {keys.OBS_STATE: {"mean": torch.zeros(4), "std": torch.ones(4)},
+             keys.ACTION: {"mean": torch.zeros(4), "std": torch.ones(4)},
+             ENV: {"mean": torch.full((6,), 0.5), "std": torch.tensor([2.0, 1, 1, 1, 1, 0.0])}}
+    policy.set_stats(stats)
+    assert torch.equal(policy.vision.mean, torch.full((6,), 0.5)) and policy.vision.std[-1] > 0  # floored
+    batch = state_batch()
+    opt = torch.optim.Adam(policy.param_groups(lr=3e-3), lr=3e-3)
+    policy.train()
+    first = None
+    for _ in range(150):
+        loss, info = policy(batch)
+        first = info["loss"] if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert policy(batch)[1]["loss"] < first / 10
+    policy.eval().save_pretrained(tmp_path / "p")
+    loaded = load_policy(tmp_path / "p", text_encoder=tiny_text if name != "base" else None)
+    assert loaded.config.obs == "state"
+    assert torch.equal(policy.predict_action_chunk(batch), loaded.predict_action_chunk(batch))
+
+
+def test_state_observation_hypervla_reads_the_first_state_and_its_specialist_matches(tiny_text):
+    policy = tiny("hypervla", tiny_text, **STATE_TINY).eval()
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(torch.randn_like(p) * 0.05)  # leave Bias-HyperInit's task-independent start
+    batch = state_batch(B=2)
+    full = policy.predict_action_chunk(batch)
+    specialist = policy.generate(batch[keys.INSTRUCTION], batch[keys.context_key(ENV)])
+    assert torch.allclose(specialist(batch[ENV], batch[keys.OBS_STATE]), full, atol=1e-5)
+    other = {**batch, keys.context_key(ENV): batch[keys.context_key(ENV)] + 1.0}
+    assert not torch.allclose(policy.predict_action_chunk(other), full)  # the HN reads the episode's first state
+    one = policy.generate("press the button", batch[keys.context_key(ENV)][0])  # (E,) -> a batch of one
+    assert one.params["pos"].shape[0] == 1
+
+
+def test_state_observation_needs_the_environment_state_statistics(tiny_text):
+    policy = tiny("base", None, **STATE_TINY)
+    with pytest.raises(KeyError, match="observation.environment_state"):
+        policy.set_stats({keys.OBS_STATE: {"mean": torch.zeros(4), "std": torch.ones(4)},
+                          keys.ACTION: {"mean": torch.zeros(4), "std": torch.ones(4)}})
+    with pytest.raises(ValueError, match="obs"):
+        make_config("base", "cpu", obs="pixels")

@@ -2,22 +2,32 @@
 
 One command, resumable, every step reusing what an earlier invocation finished (issue 11, section 6):
 
-    # DATA   scripted-expert demonstrations (``demos collect``'s defaults: MT10, 20 per task, 64 px corner camera)
-    #        in WORK/demos; the collector resumes and appends by itself
-    # TRAIN  every method x seed with its ``cpu`` preset for the same step budget and batch into WORK/runs/M_sS:
-    #        a finished run is reused, an interrupted one resumed from its last checkpoint (bit-identical)
-    # EVAL   seen tasks from new seeds (MT1 seed 1000; the demonstrations used 0) with ``vla.evaluate``;
-    #        results are kept in WORK/eval/M_sS.json and reused while run step and eval settings match
-    # REPORT JSON + markdown table + PNG bar plot in --docs: success per task, mean, trainable parameters,
-    #        parameters and FLOPs run per control step, HN calls per episode, training time
+    # DATA   scripted-expert demonstrations (``demos collect``: MT10, --episodes-per-task, 64 px corner camera) in
+    #        WORK/demos (the collector resumes and appends by itself), or an existing dataset (--demos)
+    # TRAIN  every variant x seed for the same step budget and batch into WORK/runs/V_sS: the three methods with
+    #        --seeds seeds, the HyperVLA ablations (--ablations) with one; a finished run is reused, an interrupted
+    #        one resumed from its last checkpoint (bit-identical)
+    # EVAL   seen tasks from new seeds (MT1 seed 1000; the demonstrations used 0) with ``vla.evaluate``, and again
+    #        with unseen paraphrases for the policies that read the instruction; kept in WORK/eval and reused while
+    #        run step and eval settings match
+    # COST   per variant: trainable parameters, parameters and FLOPs run per control step, batch-1 latency per
+    #        step (torch eager and onnxruntime), HyperVLA's one HN call per episode (FLOPs, latency)
+    # REPORT after every evaluated run: JSON + markdown tables + PNG plots in --docs (--name.json/.md/*.png):
+    #        success per task, mean, large-object / precise-position means, paraphrases, the cost table, the
+    #        issue's targets (met or missed, from these numbers)
 
-WORK/settings.json records what decides the data and the runs (tasks, demonstrations, image size, camera, steps,
-batch size, policy overrides); a later invocation with other values is refused, naming the file and the fields.
+``--obs state`` swaps the camera frame for the simulator's full 39-D state (``VLAConfig.obs``): the fast check.
+WORK/settings.json records what decides the data and the runs (tasks, demonstrations, image size, camera, obs,
+steps, batch size, preset, policy overrides); a later invocation with other values is refused, naming the file and
+the fields.
 
-Sizing, measured on this 2-core machine with a PPO job running beside it (OMP_NUM_THREADS=1, one thread, batch 64,
-64 px, cpu presets, steps/s after the first few): hypervla 2.5, monolithic 2.2, base 4.5 steps/s, i.e. 1.08 s per
-step of all three methods. The default 2,000 steps per run (~36 min for the three) plus the collection (~3 min,
-the issue's 164 s) and 3 x 50 evaluation episodes (~10 min, two env workers) fit in about an hour.
+Presets (``--preset``): ``cpu`` (the policies' cpu sizes; defaults 2,000 steps of batch 64, 1 seed, 20
+demonstrations per task, 5 evaluation episodes per task) and ``thesis`` (the thesis' model sizes and protocol:
+100,000 steps of batch 256, 2 seeds, 50 demonstrations per task, 20 evaluation episodes; a GPU job). Flags given
+explicitly override the preset's values.
+
+Sizing on this 2-core machine, one thread, a training job beside it (batch 64, 64 px, cpu presets): see
+docs/results/hypervla.md for the measured training samples/s of each method.
 """
 
 from __future__ import annotations
@@ -35,11 +45,33 @@ import numpy as np
 from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
 METHODS = ("hypervla", "monolithic", "base")
-LABELS = {"hypervla": "HyperVLA", "monolithic": "monolithic VLA (MSE)", "base": "base policy alone"}
+ABLATIONS: dict[str, tuple[str, dict[str, Any]]] = {
+    "hv_no_norm": ("hypervla", {"normalize_context": False}),
+    "hv_diffusion": ("hypervla", {"head": "diffusion"}),
+    "hv_no_image": ("hypervla", {"hn_first_image": False}),
+    "hv_frozen_vision": ("hypervla", {"freeze_vision": True}),
+}
+"""Ablation variant -> (policy, config fields changed): the issue's four HyperVLA ablations, one seed each."""
+LABELS = {"hypervla": "HyperVLA", "monolithic": "monolithic VLA (MSE)", "base": "base policy alone",
+          "hv_no_norm": "HyperVLA, no context norm.", "hv_diffusion": "HyperVLA, diffusion head",
+          "hv_no_image": "HyperVLA, HN without first image", "hv_frozen_vision": "HyperVLA, frozen vision"}
 PRECISE_TASKS = ("reach-v3", "push-v3", "pick-place-v3", "peg-insert-side-v3")
 """The tasks whose goal is a 1-2 pixel dot at 64 px (the issue reports them apart from the large-object ones)."""
-DEFAULT_STEPS = 2_000
+BENCH_PRESETS: dict[str, dict[str, Any]] = {
+    "cpu": {"steps": 2_000, "batch_size": 64, "seeds": 1, "episodes_per_task": 20, "eval_episodes": 5},
+    "thesis": {"steps": 100_000, "batch_size": 256, "seeds": 2, "episodes_per_task": 50, "eval_episodes": 20},
+}
+"""Bench preset -> defaults of the flags left unset (the model sizes come from the policies' preset of that name)."""
+DEFAULT_STEPS = BENCH_PRESETS["cpu"]["steps"]
 SETTINGS_FILE = "settings.json"
+TARGET_SUCCESS = 0.70
+"""Issue 11's target: HyperVLA's mean success on seen tasks from new seeds (the plain image BC reaches 0.64-0.66)."""
+TARGET_LATENCY_RATIO = 0.2
+"""Issue 11's target: HyperVLA's per-step latency at most this fraction of the monolithic VLA's."""
+
+
+def variant_policy(variant: str) -> str:
+    return ABLATIONS[variant][0] if variant in ABLATIONS else variant
 
 
 class BenchSettingsError(ValueError):
@@ -47,56 +79,80 @@ class BenchSettingsError(ValueError):
 
 
 def register(sub) -> None:
-    p = sub.add_parser("hypervla", help="HyperVLA vs monolithic VLA vs base policy on Meta-World (~1 h on 2 cores)",
+    p = sub.add_parser("hypervla", help="HyperVLA vs monolithic VLA vs base policy on Meta-World (resumable)",
                        description="Collects (or reuses) demonstrations, trains (or reuses / resumes) every method "
-                                   "with its cpu preset, evaluates closed loop on seen tasks from new seeds, and "
-                                   "writes hypervla.md/.json/.png to --docs. A rerun continues where it stopped.")
+                                   "and ablation for the same steps, evaluates closed loop on seen tasks from new "
+                                   "seeds (and unseen paraphrases), measures the cost per control step, and writes "
+                                   "NAME.md/.json/.png to --docs. A rerun continues where it stopped.")
     p.add_argument("--work", default="runs/bench_hypervla", help="demos, runs and eval results (default %(default)s)")
     p.add_argument("--docs", default="docs/results", help="markdown + JSON + PNG output folder (default %(default)s)")
+    p.add_argument("--name", default="hypervla", help="basename of the files written to --docs (default %(default)s)")
     p.add_argument("--json", default=None, help="also write the results JSON here")
+    p.add_argument("--preset", default="cpu", choices=sorted(BENCH_PRESETS),
+                   help="model sizes and protocol defaults: cpu (this machine) or thesis (the issue's full protocol, "
+                        "a GPU job); default %(default)s")
+    p.add_argument("--demos", default=None, help="use this existing dataset instead of collecting into WORK/demos")
     p.add_argument("--tasks", default="mt10", help="mt10, mt50 or comma-separated v3 task names (default mt10)")
-    p.add_argument("--episodes-per-task", type=int, default=20, help="demonstrations per task (default 20)")
+    p.add_argument("--episodes-per-task", type=int, default=None, help="demonstrations per task (preset: cpu 20)")
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--camera", default="corner")
+    p.add_argument("--obs", default="image", choices=["image", "state"],
+                   help="image: camera frame + proprio; state: the simulator's full state instead of the frame")
     p.add_argument("--methods", default=",".join(METHODS), help=f"comma list of {list(METHODS)}")
-    p.add_argument("--seeds", type=int, default=1, help="training seeds per method (default 1)")
-    p.add_argument("--steps", type=int, default=DEFAULT_STEPS, help="gradient steps per run (default %(default)s)")
-    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--ablations", default="", help=f"comma list of {list(ABLATIONS)} or 'all' (one seed each)")
+    p.add_argument("--seeds", type=int, default=None, help="training seeds per method (preset: cpu 1)")
+    p.add_argument("--steps", type=int, default=None, help="gradient steps per run (preset: cpu 2,000)")
+    p.add_argument("--batch-size", type=int, default=None, help="batch size (preset: cpu 64)")
     p.add_argument("--policy-overrides", default=None, metavar="JSON",
                    help='JSON object: {"all": {field: value}, "hypervla": {...}, ...}: policy config fields changed '
-                        "from the cpu presets (\"all\" applies to every method)")
-    p.add_argument("--eval-episodes", type=int, default=5, help="evaluation episodes per task (default 5)")
+                        "from the presets (\"all\" applies to every method)")
+    p.add_argument("--eval-episodes", type=int, default=None, help="evaluation episodes per task (preset: cpu 5)")
     p.add_argument("--eval-seed", type=int, default=1000, help="MT1 seed of the evaluation layouts (default 1000)")
     p.add_argument("--eval-max-steps", type=int, default=None, help="evaluation episode limit (default: the data's)")
+    p.add_argument("--no-paraphrases", action="store_true", help="skip the evaluation with unseen paraphrases")
+    p.add_argument("--no-latency", action="store_true", help="skip the latency measurements (FLOPs are counted)")
     p.add_argument("--workers", type=int, default=0, help="evaluation env workers (0: one per usable core)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
 
+def resolve_preset(args) -> None:
+    """Fill the flags left unset (None) with the ``--preset``'s values, in place."""
+    for k, v in BENCH_PRESETS[args.preset].items():
+        if getattr(args, k, None) is None:
+            setattr(args, k, v)
+
+
 # ---------------------------------------------------------------------------------------------- settings
 
 
-def parse_overrides(text: str | None, methods: list[str]) -> dict[str, dict[str, Any]]:
-    """``--policy-overrides`` -> {method: overrides} (``all`` merged under each method's own)."""
-    if not text:
-        return {m: {} for m in methods}
-    try:
-        raw = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"--policy-overrides: not valid JSON ({e})") from None
-    if not isinstance(raw, dict) or not all(isinstance(v, dict) for v in raw.values()):
-        raise ValueError('--policy-overrides: expected a JSON object {"all"|method: {field: value}}')
-    unknown = sorted(set(raw) - {"all", *METHODS})
-    if unknown:
-        raise ValueError(f"--policy-overrides: unknown key(s) {unknown}; expected 'all' or one of {list(METHODS)}")
-    out = {m: {**raw.get("all", {}), **raw.get(m, {})} for m in methods}
+def parse_overrides(text: str | None, variants: list[str], obs: str = "image", preset: str = "cpu"
+                    ) -> dict[str, dict[str, Any]]:
+    """``--policy-overrides`` (+ ``--obs`` + each ablation's fields) -> {variant: overrides}: ``all`` merged under
+    the policy's own, the ablation's fields on top. Every result is checked against the policy's config."""
+    raw: dict[str, Any] = {}
+    if text:
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--policy-overrides: not valid JSON ({e})") from None
+        if not isinstance(raw, dict) or not all(isinstance(v, dict) for v in raw.values()):
+            raise ValueError('--policy-overrides: expected a JSON object {"all"|method: {field: value}}')
+        unknown = sorted(set(raw) - {"all", *METHODS})
+        if unknown:
+            raise ValueError(f"--policy-overrides: unknown key(s) {unknown}; expected 'all' or one of {list(METHODS)}")
     from hyperpolicy.vla.policies import make_config
 
-    for m, fields in out.items():  # checked before WORK/settings.json records them
-        try:
-            make_config(m, "cpu", **fields)
+    out = {}
+    for v in variants:
+        policy = variant_policy(v)
+        fields = {**({"obs": "state"} if obs == "state" else {}), **raw.get("all", {}), **raw.get(policy, {}),
+                  **(ABLATIONS[v][1] if v in ABLATIONS else {})}
+        try:  # checked before WORK/settings.json records them
+            make_config(policy, preset, **fields)
         except (TypeError, ValueError) as e:
-            raise ValueError(f"--policy-overrides: {m}: {e}") from None
+            raise ValueError(f"--policy-overrides: {v}: {e}") from None
+        out[v] = fields
     return out
 
 
@@ -112,7 +168,7 @@ def check_settings(work: Path, settings: dict[str, Any]) -> None:
             raise BenchSettingsError(f"{path}: not a readable JSON file ({e})") from None
         old_runs = old.get("policy_overrides", {})
         diff = {k: (old.get(k), v) for k, v in settings.items() if k != "policy_overrides" and old.get(k) != v}
-        for m, v in settings["policy_overrides"].items():  # methods not run before may be added
+        for m, v in settings["policy_overrides"].items():  # variants not run before may be added
             if m in old_runs and old_runs[m] != v:
                 diff[f"policy_overrides.{m}"] = (old_runs[m], v)
         if diff:
@@ -128,9 +184,16 @@ def check_settings(work: Path, settings: dict[str, Any]) -> None:
 
 
 def collect(work: Path, args, tasks: tuple[str, ...]) -> Path:
-    """WORK/demos with ``episodes_per_task`` demonstrations of every task (collected, resumed or reused)."""
+    """The demonstrations: ``--demos`` as it is, or WORK/demos with ``episodes_per_task`` demonstrations of every
+    task (collected, resumed or reused)."""
     from hyperpolicy.data.collect import CollectConfig, collect_metaworld
 
+    if args.demos:
+        out = Path(args.demos)
+        if not (out / "meta" / "info.json").is_file():
+            raise FileNotFoundError(f"--demos {out}: no LeRobot dataset there (meta/info.json missing)")
+        print(f"[bench] using the demonstrations in {out}")
+        return out
     out = work / "demos"
     report = collect_metaworld(CollectConfig(tasks=tasks, episodes_per_task=args.episodes_per_task, out=out,
                                              image_size=args.image_size, camera=args.camera,
@@ -152,7 +215,8 @@ def train_or_resume(policy: str, data: Path, overrides: dict, seed: int, args, o
     if rd.is_complete():
         print(f"[bench] {out}: already trained ({rd.last_state()['step']} steps), reusing it")
         return out, 0.0
-    cfg = VLATrainConfig.preset_config("cpu", data=str(data), policy=policy, policy_overrides=overrides, seed=seed,
+    preset = getattr(args, "preset", "cpu")
+    cfg = VLATrainConfig.preset_config(preset, data=str(data), policy=policy, policy_overrides=overrides, seed=seed,
                                        steps=args.steps, batch_size=args.batch_size,
                                        warmup_steps=min(200, max(1, args.steps // 10)),
                                        checkpoint_every=max(1, min(200, args.steps)), progress=not args.no_progress)
@@ -167,22 +231,49 @@ def train_or_resume(policy: str, data: Path, overrides: dict, seed: int, args, o
     return out, time.perf_counter() - t0
 
 
-def step_cost(run) -> dict[str, Any]:
-    """Trainable parameters, parameters run per control step and FLOPs per step (torch's FlopCounterMode, batch 1,
-    the instruction's text tokens cached as in deployment), and for HyperVLA the one HN call per episode."""
+def full_step(policy, text: str | None):
+    """A policy that runs whole at every step as a module of plain tensors (observation (1, ...), state (1, S)) ->
+    chunk (1, K, A), for ONNX export; the instruction's cached text tokens become graph constants."""
     import torch
 
     from hyperpolicy import keys
+
+    class FullStep(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.policy = policy
+
+        def forward(self, observation, state):
+            key = policy.observation_key
+            batch = {key: observation, keys.context_key(key): observation, keys.OBS_STATE: state,
+                     keys.INSTRUCTION: [text or ""]}
+            return policy.unnormalize_action(policy.predict_normalized(batch))
+
+    return FullStep()
+
+
+def step_cost(run, latency: bool = True) -> dict[str, Any]:
+    """Trainable parameters, parameters run per control step and FLOPs per step (torch's FlopCounterMode, batch 1,
+    the instruction's text tokens cached as in deployment), batch-1 latency per step (median; torch eager, one
+    thread, and onnxruntime when the step exports), and for HyperVLA the one HN call per episode (FLOPs, latency)."""
+    import torch
+
+    from hyperpolicy import keys
+    from hyperpolicy.distill.cost import _onnx_latency, median_us
     from hyperpolicy.envs.manipulation.instructions import instruction
     from hyperpolicy.nn.flops import count_params, measured_flops
 
     policy = run.policy
     pc = policy.config
-    frame = torch.rand(1, 3, pc.image_size, pc.image_size)
+    if getattr(pc, "obs", "image") == "state":
+        frame = torch.rand(1, pc.env_state_dim)
+    else:
+        frame = torch.rand(1, 3, pc.image_size, pc.image_size)
     state = torch.zeros(1, pc.state_dim)
     text = instruction(run.info["env"]["env_names"][0])
     frozen_text = count_params(policy.text.model) if getattr(policy, "text", None) is not None else 0
-    out = {"trainable_params": count_params(policy, trainable_only=True), "frozen_text_params": frozen_text}
+    out: dict[str, Any] = {"trainable_params": count_params(policy, trainable_only=True),
+                           "frozen_text_params": frozen_text}
     for p in policy.parameters():  # FlopCounterMode's module hooks fail on leaves that require grad under inference
         p.requires_grad_(False)
     if hasattr(policy, "generate"):
@@ -193,28 +284,42 @@ def step_cost(run) -> dict[str, Any]:
         out["generation_flops"] = measured_flops(lambda: policy.generate(text, frame))
         out["generated_params"] = specialist.num_params
         out["hn_calls_per_episode"] = 1
+        step_fn, step_module = (lambda: specialist(frame, state)), specialist
+        if latency:
+            out["generation_latency_us"] = median_us(lambda: policy.generate(text, frame), n=50, warmup=5)
     else:
-        batch = {pc.image_key: frame, keys.context_key(pc.image_key): frame, keys.OBS_STATE: state,
-                 keys.INSTRUCTION: [text]}
+        batch = {policy.observation_key: frame, keys.context_key(policy.observation_key): frame,
+                 keys.OBS_STATE: state, keys.INSTRUCTION: [text]}
         policy.predict_action_chunk(batch)  # fills the text cache
         out["step_params"] = count_params(policy)  # the text encoder is not among the policy's parameters
         out["step_flops"] = measured_flops(lambda: policy.predict_action_chunk(batch))
         out["hn_calls_per_episode"] = 0
+        step_fn, step_module = (lambda: policy.predict_action_chunk(batch)), full_step(policy, text)
+    if latency:
+        with torch.no_grad():
+            out["step_latency_us"] = median_us(step_fn, n=200, warmup=20)
+        if pc.head == "mse":  # the diffusion head's sampling loop draws noise: not one static graph
+            us, note = _onnx_latency(step_module, (frame, state), ["observation", "state"])
+            out["step_latency_onnx_us"], out["onnx_note"] = us, note
+        else:
+            out["step_latency_onnx_us"], out["onnx_note"] = None, "diffusion head: not exported"
     return out
 
 
-def evaluate(run_dir: Path, args, tasks: tuple[str, ...], work: Path, text) -> dict[str, Any]:
-    """Closed-loop success per task of one run (reused from WORK/eval while the run and the settings match)."""
+def evaluate(run_dir: Path, args, tasks: tuple[str, ...], work: Path, text, paraphrases: bool = False
+             ) -> dict[str, Any]:
+    """Closed-loop success per task of one run (reused from WORK/eval while the run and the settings match);
+    ``paraphrases``: every episode is told an unseen paraphrase instead of the canonical instruction."""
+    from hyperpolicy.runs import RunDir
     from hyperpolicy.utils.io import atomic_write_json
     from hyperpolicy.vla.evaluate import VLAEvalConfig, evaluate_vla
     from hyperpolicy.vla.train import load_vla_run
 
     cfg = VLAEvalConfig(tasks=tasks, episodes_per_task=args.eval_episodes, seed=args.eval_seed, workers=args.workers,
-                        max_episode_steps=args.eval_max_steps, progress=not args.no_progress)
+                        max_episode_steps=args.eval_max_steps, paraphrases=paraphrases,
+                        progress=not args.no_progress)
     run = load_vla_run(run_dir, text=text)
-    cache = work / "eval" / f"{run_dir.name}.json"
-    from hyperpolicy.runs import RunDir
-
+    cache = work / "eval" / f"{run_dir.name}{'_para' if paraphrases else ''}.json"
     ckpt = RunDir(run_dir).last_checkpoint()  # a run trained anew (same step count) is evaluated anew
     key = {"eval": cfg.to_dict() | {"progress": None, "workers": None}, "step": run.step,
            "checkpoint": [ckpt.name, ckpt.stat().st_mtime_ns] if ckpt is not None else None}
@@ -227,7 +332,77 @@ def evaluate(run_dir: Path, args, tasks: tuple[str, ...], work: Path, text) -> d
             print(f"[bench] {cache}: already evaluated, reusing it")
             return saved["result"]
     result = evaluate_vla(run_dir, cfg, run=run if cfg.workers == 1 else None)
-    result["cost"] = step_cost(run)
+    atomic_write_json(cache, {"key": key, "result": result})
+    return result
+
+
+TRIVIAL = ("zero", "random")
+"""Trivial policies evaluated on the same layouts: the zero action, and uniform random actions in [-1, 1]."""
+
+
+def trivial_baselines(args, tasks: tuple[str, ...], work: Path, max_episode_steps: int) -> dict[str, Any]:
+    """Success per task of the zero action and of uniform random actions on the evaluation layouts (the env's state
+    only, no camera), cached in WORK/eval/trivial.json: what a policy that learned nothing reaches."""
+    from hyperpolicy.envs.manipulation.metaworld_env import MetaWorldConfig, MetaWorldEnv
+    from hyperpolicy.utils.io import atomic_write_json
+
+    cache = work / "eval" / "trivial.json"
+    key = {"tasks": list(tasks), "episodes": args.eval_episodes, "seed": args.eval_seed, "limit": max_episode_steps}
+    if cache.exists():
+        saved = json.loads(cache.read_text())
+        if saved.get("key") == key:
+            return saved["result"]
+    out: dict[str, Any] = {k: {} for k in TRIVIAL}
+    for task in tasks:
+        env = MetaWorldEnv(MetaWorldConfig(task=task, seed=args.eval_seed, camera=args.camera,
+                                           max_episode_steps=max_episode_steps, render=False))
+        try:
+            for kind in TRIVIAL:
+                wins = []
+                for e in range(args.eval_episodes):
+                    rng = np.random.default_rng([args.eval_seed, e])
+                    env.reset(seed=args.eval_seed + e)
+                    success = False
+                    for _ in range(max_episode_steps):
+                        a = np.zeros(4, np.float32) if kind == "zero" else rng.uniform(-1, 1, 4).astype(np.float32)
+                        _, _, _, truncated, info = env.step(a)
+                        if info["success"]:
+                            success = True
+                            break
+                        if truncated:
+                            break
+                    wins.append(success)
+                out[kind][task] = float(np.mean(wins))
+        finally:
+            env.close()
+    result = {k: {"success": v, "mean_success": float(np.mean(list(v.values())))} for k, v in out.items()}
+    atomic_write_json(cache, {"key": key, "result": result})
+    return result
+
+
+def cost(run_dir: Path, work: Path, text, latency: bool) -> dict[str, Any]:
+    """``step_cost`` of one run, cached in WORK/eval/V_cost.json (keyed by the run's step)."""
+    from hyperpolicy.utils.io import atomic_write_json
+    from hyperpolicy.vla.train import load_vla_run
+
+    run = load_vla_run(run_dir, text=text)
+    cache = work / "eval" / f"{run_dir.name}_cost.json"
+    key = {"step": run.step, "latency": latency}
+    if cache.exists():
+        try:
+            saved = json.loads(cache.read_text())
+        except (OSError, json.JSONDecodeError):
+            saved = {}
+        if saved.get("key") == key:
+            return saved["result"]
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # batch-1 latency on one thread, as deployed next to the simulator
+    try:
+        result = step_cost(run, latency)
+    finally:
+        torch.set_num_threads(threads)
     atomic_write_json(cache, {"key": key, "result": result})
     return result
 
@@ -238,90 +413,176 @@ def evaluate(run_dir: Path, args, tasks: tuple[str, ...], work: Path, text) -> d
 def run(args) -> int:
     from hyperpolicy.envs.manipulation.metaworld_env import resolve_tasks
     from hyperpolicy.runs import RunDir
-    from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
+    from hyperpolicy.utils.io import atomic_write_json
     from hyperpolicy.vla.encoders import TextEncoder
 
     t_start = time.perf_counter()
     machine = start_machine_record()
+    resolve_preset(args)
     work, docs = Path(args.work), Path(args.docs)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
-    if unknown or not methods:
+    if unknown:
         raise ValueError(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
+    ablations = list(ABLATIONS) if args.ablations.strip() == "all" else \
+        [a.strip() for a in args.ablations.split(",") if a.strip()]
+    unknown = [a for a in ablations if a not in ABLATIONS]
+    if unknown:
+        raise ValueError(f"--ablations: unknown {unknown}; choose from {list(ABLATIONS)} or 'all'")
+    if not methods and not ablations:
+        raise ValueError("--methods/--ablations: nothing to run")
     for flag, value in (("--seeds", args.seeds), ("--steps", args.steps), ("--eval-episodes", args.eval_episodes),
                         ("--episodes-per-task", args.episodes_per_task), ("--batch-size", args.batch_size)):
         if value < 1:
             raise ValueError(f"{flag} must be >= 1, got {value}")
     tasks = resolve_tasks(args.tasks)
-    overrides = parse_overrides(args.policy_overrides, methods)
+    variants = methods + ablations
+    overrides = parse_overrides(args.policy_overrides, variants, args.obs, args.preset)
     check_settings(work, {"tasks": list(tasks), "episodes_per_task": args.episodes_per_task,
-                          "image_size": args.image_size, "camera": args.camera, "steps": args.steps,
-                          "batch_size": args.batch_size, "policy_overrides": overrides})
+                          "image_size": args.image_size, "camera": args.camera, "obs": args.obs,
+                          "steps": args.steps, "batch_size": args.batch_size, "preset": args.preset,
+                          "demos": args.demos, "policy_overrides": overrides})
     # ---- DATA
     data = collect(work, args, tasks)
+    coll_path = data / "meta" / "collection.json"
+    data_limit = json.loads(coll_path.read_text()).get("max_episode_steps") if coll_path.is_file() else None
+    trivial = trivial_baselines(args, tasks, work, int(args.eval_max_steps or data_limit or 500))
+    print("[bench] trivial policies: " + ", ".join(f"{k} action {v['mean_success']:.2f}" for k, v in trivial.items()))
     timings_path = work / "train_seconds.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
     texts: dict[str, TextEncoder] = {}
-    results: dict[str, dict[str, Any]] = {m: {"seeds": {}} for m in methods}
-    for method in methods:
-        for seed in range(args.seeds):
-            name = f"{method}_s{seed}"
-            # ---- TRAIN
-            text_name = overrides[method].get("text_encoder", "minilm")
-            text = texts.get(text_name) if method != "base" else None
-            if method != "base" and text is None:
-                text = texts[text_name] = TextEncoder(text_name)
-            run_dir = work / "runs" / name
-            reused, t0 = RunDir(run_dir).is_complete(), time.perf_counter()
-            try:
-                train_or_resume(method, data, overrides[method], seed, args, run_dir, text)
-            finally:  # an interrupted call's training time counts too (the run resumes from its checkpoint)
-                if not reused:
-                    timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
-                    atomic_write_json(timings_path, timings)
-            # ---- EVAL
-            ev = evaluate(run_dir, args, tasks, work, text)
-            rd = RunDir(run_dir)
-            raw = rd.read_config()
-            rows = rd.read_metrics()
-            sps = [r["samples_per_s"] for r in rows if "samples_per_s" in r]
-            results[method]["seeds"][str(seed)] = {
-                "run": str(run_dir), "config": {k: v for k, v in raw.items() if k != "env"},
-                "train_seconds": timings[name], "train_samples_per_s": float(np.median(sps)) if sps else None,
-                "steps": ev["step"], "success": {t: r["success"] for t, r in ev["tasks"].items()},
-                "mean_success": ev["mean_success"], "eval_seconds": ev["seconds"], "cost": ev["cost"]}
-            print(f"[bench] {name}: mean success {ev['mean_success']:.2f} (" +
-                  ", ".join(f"{t} {r['success']:.2f}" for t, r in ev["tasks"].items()) + ")")
-    # ---- REPORT
-    for res in results.values():
-        seeds = list(res["seeds"].values())
-        res["success"] = {t: float(np.mean([s["success"][t] for s in seeds])) for t in tasks}
-        res["mean_success"] = float(np.mean([s["mean_success"] for s in seeds]))
-        res["mean_success_std"] = float(np.std([s["mean_success"] for s in seeds]))
-        for group, members in (("precise", [t for t in tasks if t in PRECISE_TASKS]),
-                               ("large_object", [t for t in tasks if t not in PRECISE_TASKS])):
-            res[f"mean_success_{group}"] = float(np.mean([res["success"][t] for t in members])) if members else None
-        res["cost"] = seeds[0]["cost"]
+    results: dict[str, dict[str, Any]] = {v: {"policy": variant_policy(v), "seeds": {}} for v in variants}
+    # the three methods seed by seed first (seed 0 of each before seed 1), then the ablations
+    order = [(m, s) for s in range(args.seeds) for m in methods] + [(a, 0) for a in ablations]
+    for variant, seed in order:
+        name = f"{variant}_s{seed}"
+        policy = variant_policy(variant)
+        # ---- TRAIN
+        text_name = overrides[variant].get("text_encoder", "minilm")
+        text = texts.get(text_name) if policy != "base" else None
+        if policy != "base" and text is None:
+            text = texts[text_name] = TextEncoder(text_name)
+        run_dir = work / "runs" / name
+        reused, t0 = RunDir(run_dir).is_complete(), time.perf_counter()
+        try:
+            train_or_resume(policy, data, overrides[variant], seed, args, run_dir, text)
+        finally:  # an interrupted call's training time counts too (the run resumes from its checkpoint)
+            if not reused:
+                timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
+                atomic_write_json(timings_path, timings)
+        # ---- EVAL
+        ev = evaluate(run_dir, args, tasks, work, text)
+        para = None
+        if policy != "base" and not args.no_paraphrases and ev_has_paraphrases(run_dir):
+            para = evaluate(run_dir, args, tasks, work, text, paraphrases=True)
+        # ---- COST (once per variant: the cost does not depend on the seed)
+        c = cost(run_dir, work, text, latency=not args.no_latency) if seed == 0 else None
+        rd = RunDir(run_dir)
+        raw = rd.read_config()
+        rows = rd.read_metrics()
+        sps = [r["samples_per_s"] for r in rows if "samples_per_s" in r]
+        entry = {
+            "run": str(run_dir), "config": {k: v for k, v in raw.items() if k != "env"},
+            "train_seconds": timings.get(name, 0.0), "train_samples_per_s": float(np.median(sps)) if sps else None,
+            "steps": ev["step"], "loss_curve": [[r["step"], r["loss"]] for r in rows if "loss" in r],
+            "success": {t: r["success"] for t, r in ev["tasks"].items()}, "mean_success": ev["mean_success"],
+            "eval_seconds": ev["seconds"]}
+        if para is not None:
+            entry["paraphrase_success"] = {t: r["success"] for t, r in para["tasks"].items()}
+            entry["mean_success_paraphrase"] = para["mean_success"]
+        if c is not None:
+            results[variant]["cost"] = c
+        results[variant]["seeds"][str(seed)] = entry
+        print(f"[bench] {name}: mean success {ev['mean_success']:.2f}"
+              + (f", paraphrases {para['mean_success']:.2f}" if para is not None else "") + " ("
+              + ", ".join(f"{t} {r['success']:.2f}" for t, r in ev["tasks"].items()) + ")")
+        report(args, machine, t_start, tasks, variants, results, docs, trivial)
+    print(f"[bench] wrote {docs / (args.name + '.md')}, {docs / (args.name + '.json')} and the plots in "
+          f"{(time.perf_counter() - t_start) / 60:.1f} min")
+    return 0
+
+
+def ev_has_paraphrases(run_dir: Path) -> bool:
+    from hyperpolicy.runs import RunDir
+
+    return bool(RunDir(run_dir).read_config().get("env", {}).get("has_paraphrases"))
+
+
+def summarize(res: dict[str, Any], tasks: tuple[str, ...]) -> None:
+    """Means over the seeds done so far (per task, mean, std, large-object / precise groups, paraphrases)."""
+    seeds = list(res["seeds"].values())
+    res["seeds_done"] = len(seeds)
+    res["success"] = {t: float(np.mean([s["success"][t] for s in seeds])) for t in tasks}
+    res["mean_success"] = float(np.mean([s["mean_success"] for s in seeds]))
+    res["mean_success_std"] = float(np.std([s["mean_success"] for s in seeds]))
+    for group, members in (("precise", [t for t in tasks if t in PRECISE_TASKS]),
+                           ("large_object", [t for t in tasks if t not in PRECISE_TASKS])):
+        res[f"mean_success_{group}"] = float(np.mean([res["success"][t] for t in members])) if members else None
+    para = [s["mean_success_paraphrase"] for s in seeds if "mean_success_paraphrase" in s]
+    res["mean_success_paraphrase"] = float(np.mean(para)) if len(para) == len(seeds) else None
+
+
+def targets(results: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The issue's three targets, each with the numbers it compares and whether it is met (None: not measured)."""
+    hv, mono = results.get("hypervla"), results.get("monolithic")
+    out: dict[str, Any] = {}
+    if hv is not None and hv.get("seeds_done"):
+        out["hypervla_mean_success"] = {"value": hv["mean_success"], "target": TARGET_SUCCESS,
+                                        "met": hv["mean_success"] >= TARGET_SUCCESS}
+    if hv is not None and mono is not None and hv.get("seeds_done") and mono.get("seeds_done"):
+        out["hypervla_vs_monolithic_seen"] = {"hypervla": hv["mean_success"], "monolithic": mono["mean_success"],
+                                              "met": hv["mean_success"] >= mono["mean_success"]}
+        a, b = hv.get("mean_success_paraphrase"), mono.get("mean_success_paraphrase")
+        out["hypervla_vs_monolithic_paraphrases"] = {"hypervla": a, "monolithic": b,
+                                                     "met": None if a is None or b is None else a >= b}
+        la, lb = hv.get("cost", {}).get("step_latency_us"), mono.get("cost", {}).get("step_latency_us")
+        ratio = la / lb if la and lb else None
+        out["latency_ratio"] = {"hypervla_us": la, "monolithic_us": lb, "ratio": ratio,
+                                "target": TARGET_LATENCY_RATIO,
+                                "met": None if ratio is None else ratio <= TARGET_LATENCY_RATIO}
+        oa, ob = hv.get("cost", {}).get("step_latency_onnx_us"), mono.get("cost", {}).get("step_latency_onnx_us")
+        out["latency_ratio_onnx"] = {"hypervla_us": oa, "monolithic_us": ob,
+                                     "ratio": oa / ob if oa and ob else None}
+        fa, fb = hv.get("cost", {}).get("step_flops"), mono.get("cost", {}).get("step_flops")
+        out["flops_ratio"] = fa / fb if fa and fb else None
+    return out
+
+
+def report(args, machine, t_start: float, tasks: tuple[str, ...], variants: list[str],
+           results: dict[str, dict[str, Any]], docs: Path, trivial: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write NAME.json/.md and the plots for the runs evaluated so far; returns the payload."""
+    from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
+
+    done = [v for v in variants if results[v]["seeds"]]
+    out = {}
+    for v in done:
+        summarize(results[v], tasks)
+        out[v] = results[v]
     payload = {
         "command": command_line(args),
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": end_machine_record(machine),
         "settings": {"tasks": list(tasks), "episodes_per_task": args.episodes_per_task, "image_size": args.image_size,
-                     "camera": args.camera, "steps": args.steps, "batch_size": args.batch_size, "seeds": args.seeds,
-                     "preset": "cpu", "policy_overrides": overrides, "eval_episodes_per_task": args.eval_episodes,
-                     "eval_seed": args.eval_seed, "eval_max_steps": args.eval_max_steps, "action_mode": "first"},
-        "methods": results,
+                     "camera": args.camera, "obs": args.obs, "steps": args.steps, "batch_size": args.batch_size,
+                     "seeds": args.seeds, "preset": args.preset, "demos": args.demos,
+                     "eval_episodes_per_task": args.eval_episodes, "eval_seed": args.eval_seed,
+                     "eval_max_steps": args.eval_max_steps, "action_mode": "first",
+                     "paraphrases": not args.no_paraphrases},
+        "variants_planned": variants,
+        "methods": out,
+        "trivial": trivial or {},
+        "targets": targets(out),
         "minutes_this_invocation": (time.perf_counter() - t_start) / 60,
     }
     docs.mkdir(parents=True, exist_ok=True)
-    plot(payload, methods, list(tasks), docs / "hypervla.png")
-    atomic_write_text(docs / "hypervla.md", markdown(payload, methods, list(tasks)))
-    atomic_write_json(docs / "hypervla.json", payload)
+    name = args.name
+    plot(payload, done, list(tasks), docs / f"{name}.png")
+    plot_loss(payload, done, docs / f"{name}_loss.png")
+    atomic_write_text(docs / f"{name}.md", markdown(payload, done, list(tasks), name))
+    atomic_write_json(docs / f"{name}.json", payload)
     if args.json:
         atomic_write_json(args.json, payload)
-    print(f"[bench] wrote {docs / 'hypervla.md'}, {docs / 'hypervla.json'}, {docs / 'hypervla.png'} "
-          f"in {payload['minutes_this_invocation']:.1f} min")
-    return 0
+    return payload
 
 
 # ---------------------------------------------------------------------------------------------- the report
@@ -331,7 +592,7 @@ def command_line(args) -> str:
     """The invocation, every option spelled out (flags that are off and options left unset omitted)."""
     parts = ["hyperpolicy", "bench", "hypervla"]
     for k, v in vars(args).items():
-        if k in ("func", "command", "bench") or v is None or v is False:
+        if k in ("func", "command", "bench") or v is None or v is False or v == "":
             continue
         parts.append(f"--{k.replace('_', '-')}")
         if v is not True:
@@ -348,68 +609,162 @@ def _count(n: int | None) -> str:
     return str(n)
 
 
-def markdown(p: dict, methods: list[str], tasks: list[str]) -> str:
+def _us(v: float | None) -> str:
+    if v is None:
+        return "–"
+    return f"{v / 1000:.2f} ms" if v >= 1000 else f"{v:.0f} µs"
+
+
+def _met(m: bool | None) -> str:
+    return "not measured" if m is None else ("**met**" if m else "**missed**")
+
+
+def markdown(p: dict, variants: list[str], tasks: list[str], name: str = "hypervla") -> str:
     s, res = p["settings"], p["methods"]
     fmt = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
+    obs = "the simulator's 39-D state instead of the camera frame" if s["obs"] == "state" else \
+        f"{s['image_size']} px {s['camera']} camera"
+    planned = p.get("variants_planned", variants)
     lines = [
         "# HyperVLA vs the monolithic VLA vs the base policy (Meta-World, closed loop)", "",
         f"Produced by `{p['command']}` on {p['date']}.", "",
         f"Machine: {machine_markdown(p['machine'])}.", "",
-        f"{len(tasks)} tasks, {s['episodes_per_task']} scripted demonstrations per task ({s['image_size']} px, "
-        f"{s['camera']} camera, proprio), {s['steps']:,} gradient steps of batch {s['batch_size']} per run for every "
-        f"method (`cpu` presets), {s['seeds']} seed(s). Evaluation: seen tasks from new layouts (MT1 seed "
-        f"{s['eval_seed']}; the demonstrations used 0), {s['eval_episodes_per_task']} episodes per task, first action "
-        "of each predicted chunk; success per task, mean over seeds.", "",
-        "| task | " + " | ".join(LABELS[m] for m in methods) + " |",
-        "| --- | " + " | ".join("---:" for _ in methods) + " |",
+        f"{len(tasks)} tasks, {s['episodes_per_task']} scripted demonstrations per task ({obs}, proprio), "
+        f"{s['steps']:,} gradient steps of batch {s['batch_size']} per run for every method (`{s['preset']}` "
+        f"presets), up to {s['seeds']} seed(s) per method and 1 per ablation. Evaluation: seen tasks from new "
+        f"layouts (MT1 seed {s['eval_seed']}; the demonstrations used 0), {s['eval_episodes_per_task']} episodes "
+        "per task, first action of each predicted chunk; success per task, mean over seeds. Paraphrases: the "
+        "same episodes, each told an unseen paraphrase of its instruction.", "",
     ]
+    missing = [v for v in planned if v not in variants]
+    if missing:
+        lines += [f"Not finished yet: {', '.join(LABELS[v] for v in missing)}.", ""]
+    lines += ["| task | " + " | ".join(LABELS[v] for v in variants) + " |",
+              "| --- | " + " | ".join("---:" for _ in variants) + " |"]
     for t in tasks:
-        lines.append(f"| {t} | " + " | ".join(fmt(res[m]["success"][t]) for m in methods) + " |")
-    lines.append("| **mean** | " + " | ".join(f"**{res[m]['mean_success']:.2f}**" for m in methods) + " |")
+        lines.append(f"| {t} | " + " | ".join(fmt(res[v]["success"][t]) for v in variants) + " |")
+    lines.append("| **mean** | " + " | ".join(f"**{res[v]['mean_success']:.2f}**" for v in variants) + " |")
     if any(t in PRECISE_TASKS for t in tasks) and any(t not in PRECISE_TASKS for t in tasks):
-        lines.append("| mean, large-object tasks | " + " | ".join(fmt(res[m]["mean_success_large_object"])
-                                                           for m in methods) + " |")
-        lines.append("| mean, precise-position tasks | " + " | ".join(fmt(res[m]["mean_success_precise"])
-                                                               for m in methods) + " |")
-    lines += ["", "| method | trainable params | params run per step | FLOPs per step | HN calls per episode | "
-              "training time | training samples/s |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    for m in methods:
-        c = res[m]["cost"]
-        seeds = list(res[m]["seeds"].values())
+        lines.append("| mean, large-object tasks | " + " | ".join(fmt(res[v]["mean_success_large_object"])
+                                                           for v in variants) + " |")
+        lines.append("| mean, precise-position tasks | " + " | ".join(fmt(res[v]["mean_success_precise"])
+                                                               for v in variants) + " |")
+    lines.append("| mean, unseen paraphrases | " + " | ".join(fmt(res[v]["mean_success_paraphrase"])
+                                                          for v in variants) + " |")
+    lines.append("| seeds | " + " | ".join(str(res[v]["seeds_done"]) for v in variants) + " |")
+    triv = p.get("trivial") or {}
+    lines.append("| mean success per seed | " + " | ".join(
+        ", ".join(f"{x['mean_success']:.2f}" for x in res[v]["seeds"].values()) for v in variants) + " |")
+    if triv:
+        lines += ["", "What a policy that learned nothing reaches on the same layouts (mean success, per task): "
+                  + "; ".join(f"{k} action {v['mean_success']:.2f} ("
+                              + ", ".join(f"{t.removesuffix('-v3')} {x:.1f}" for t, x in v["success"].items()) + ")"
+                              for k, v in triv.items()) + "."]
+    lines += ["", "Large-object tasks: every task not in " + ", ".join(PRECISE_TASKS) + " (the precise-position "
+              "tasks, whose goal is a 1-2 pixel dot at 64 px).", ""]
+    lines += ["## Cost per control step (thesis Table 8.5)", "",
+              "| method | trainable params | params run per step | FLOPs per step | latency per step, eager | "
+              "latency per step, ONNX | HN call per episode | training time | training samples/s |",
+              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for v in variants:
+        c = res[v].get("cost")
+        if c is None:
+            continue
+        seeds = list(res[v]["seeds"].values())
         sps = [x["train_samples_per_s"] for x in seeds if x["train_samples_per_s"]]
-        hn = "1 (generates {} params)".format(_count(c["generated_params"])) if c["hn_calls_per_episode"] else "–"
-        lines.append(f"| {LABELS[m]} | {_count(c['trainable_params'])} | {_count(c['step_params'])} | "
-                     f"{_count(c['step_flops'])} | {hn} | "
+        hn = (f"1: {_count(c['generated_params'])} params generated, {_count(c['generation_flops'])} FLOPs, "
+              f"{_us(c.get('generation_latency_us'))}") if c["hn_calls_per_episode"] else "–"
+        lines.append(f"| {LABELS[v]} | {_count(c['trainable_params'])} | {_count(c['step_params'])} | "
+                     f"{_count(c['step_flops'])} | {_us(c.get('step_latency_us'))} | "
+                     f"{_us(c.get('step_latency_onnx_us'))} | {hn} | "
                      f"{np.mean([x['train_seconds'] for x in seeds]) / 60:.1f} min | "
                      f"{np.mean(sps) if sps else float('nan'):.0f} |")
+    notes = sorted({f"{LABELS[v]}: {res[v]['cost']['onnx_note']}" for v in variants
+                    if res[v].get("cost", {}).get("onnx_note")})
     lines += ["", "Params run per step exclude the frozen text encoder (its tokens are cached per instruction). "
-              "HyperVLA's hypernetwork runs once per episode, at reset, from the instruction and the first frame "
-              "(" + (f"{_count(res['hypervla']['cost']['generation_flops'])} FLOPs" if "hypervla" in res else "")
-              + "); every later step runs only the shared vision encoder and the generated head. FLOPs: "
-              "`torch.utils.flop_counter` at batch 1 (matmuls and convolutions). Training time: this machine, "
-              "summed over resumed invocations.", "", "![success per task](hypervla.png)", ""]
+              "HyperVLA's hypernetwork runs once per episode, at reset, from the instruction and the first frame; "
+              "every later step runs only the shared vision encoder and the generated head. FLOPs: "
+              "`torch.utils.flop_counter` at batch 1 (matmuls and convolutions). Latency: median over 200 batch-1 "
+              "steps on one thread (torch eager; onnxruntime, CPU provider, one intra-op thread) while a training "
+              "job ran on the other core. Training time: this machine, one thread, summed over resumed "
+              "invocations." + (" ONNX: " + "; ".join(notes) + "." if notes else ""), ""]
+    t = p.get("targets", {})
+    if t:
+        lines += ["## The issue's targets", "", "| target | numbers | |", "| --- | --- | --- |"]
+        if "hypervla_mean_success" in t:
+            x = t["hypervla_mean_success"]
+            lines.append(f"| HyperVLA mean success ≥ {x['target']:.2f} (seen tasks, new seeds) | "
+                         f"{x['value']:.2f} | {_met(x['met'])} |")
+        if "hypervla_vs_monolithic_seen" in t:
+            x = t["hypervla_vs_monolithic_seen"]
+            lines.append(f"| HyperVLA ≥ monolithic, seen tasks | {x['hypervla']:.2f} vs {x['monolithic']:.2f} | "
+                         f"{_met(x['met'])} |")
+            x = t["hypervla_vs_monolithic_paraphrases"]
+            lines.append(f"| HyperVLA ≥ monolithic, unseen paraphrases | {fmt(x['hypervla'])} vs "
+                         f"{fmt(x['monolithic'])} | {_met(x['met'])} |")
+            x = t["latency_ratio"]
+            lines.append(f"| HyperVLA latency per step ≤ {x['target']:.2f} x monolithic (eager) | "
+                         f"{_us(x['hypervla_us'])} vs {_us(x['monolithic_us'])}: "
+                         f"{fmt(x['ratio'])} x | {_met(x['met'])} |")
+            y = t["latency_ratio_onnx"]
+            if y["ratio"] is not None:
+                lines.append(f"| (the same, ONNX) | {_us(y['hypervla_us'])} vs {_us(y['monolithic_us'])}: "
+                             f"{fmt(y['ratio'])} x | {_met(y['ratio'] <= x['target'])} |")
+        lines.append("")
+    lines += [f"![success per task]({name}.png)", "",
+              f"![training loss]({name}_loss.png)", "",
+              f"Both plots: `{p['command']}`.", ""]
     return "\n".join(lines) + "\n"
 
 
-def plot(p: dict, methods: list[str], tasks: list[str], path: Path) -> None:
-    """Grouped bars: success per task and the mean, one colour per method."""
+def plot(p: dict, variants: list[str], tasks: list[str], path: Path) -> None:
+    """Grouped bars: success per task, the means (all, large-object, precise) and paraphrases, one colour per
+    variant."""
     from matplotlib.figure import Figure
 
-    names = [*tasks, "mean"]
-    fig = Figure(figsize=(max(6.0, 0.9 * len(names) + 2), 3.8))
+    res = p["methods"]
+    groups = [("mean", "mean_success"), ("large obj.", "mean_success_large_object"),
+              ("precise", "mean_success_precise"), ("paraphr.", "mean_success_paraphrase")]
+    names = [t.removesuffix("-v3") for t in tasks] + [g for g, _ in groups]
+    fig = Figure(figsize=(max(7.0, 0.75 * len(names) * max(1, len(variants)) / 3 + 3), 4.0))
     ax = fig.add_subplot()
-    width = 0.8 / len(methods)
+    width = 0.8 / max(1, len(variants))
     x = np.arange(len(names))
-    for i, m in enumerate(methods):
-        r = p["methods"][m]
-        ax.bar(x + (i - (len(methods) - 1) / 2) * width, [r["success"][t] for t in tasks] + [r["mean_success"]],
-               width, label=LABELS[m])
-    ax.set_xticks(x, [n.removesuffix("-v3") for n in names], rotation=35, ha="right", fontsize=8)
+    for i, v in enumerate(variants):
+        r = res[v]
+        vals = [r["success"][t] for t in tasks] + [r.get(k) if r.get(k) is not None else np.nan for _, k in groups]
+        ax.bar(x + (i - (len(variants) - 1) / 2) * width, vals, width, label=LABELS[v])
+    ax.axvline(len(tasks) - 0.5, color="grey", lw=0.8)
+    ax.set_xticks(x, names, rotation=35, ha="right", fontsize=8)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("success")
-    ax.set_title(f"Meta-World, seen tasks from new seeds ({p['settings']['steps']:,} steps per run)")
-    ax.legend(fontsize=8)
+    ax.set_title(f"Meta-World, seen tasks from new seeds ({p['settings']['steps']:,} steps per run, "
+                 f"obs {p['settings']['obs']})", fontsize=9)
+    ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_loss(p: dict, variants: list[str], path: Path) -> None:
+    """Training loss (normalised-action MSE; the diffusion ablation's noise MSE) against step, seed 0."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.5, 3.6))
+    ax = fig.add_subplot()
+    for v in variants:
+        seed = p["methods"][v]["seeds"].get("0") or next(iter(p["methods"][v]["seeds"].values()))
+        curve = np.asarray(seed["loss_curve"], dtype=float)
+        if len(curve):
+            ax.plot(curve[:, 0], curve[:, 1], label=LABELS[v], lw=1.2)
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("training loss (mean over 50 steps)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _save(fig, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.png")
     fig.savefig(tmp, dpi=110)

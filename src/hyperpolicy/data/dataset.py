@@ -8,6 +8,7 @@ One item (keys from :mod:`hyperpolicy.keys`; batched by the default collate)::
     action                              (K, A) float32, chunk of K actions  batch (B, K, A)
     action_is_pad                       (K,) bool, True past the episode end
     context.observation.images.<cam>    (C, H, W): the episode's first frame (HyperVLA context)
+    context.observation.environment_state  (E,): the episode's first simulator state (when recorded)
     task / instruction                  str: canonical task / random paraphrase when asked
     task_index, episode_index, frame_index, index    int64
 
@@ -44,7 +45,8 @@ class DatasetConfig:
     paraphrase: bool = False
     """Draw ``instruction`` at random among the task and its paraphrases (training)."""
     context_frame: bool = True
-    """Add the episode's first frame of every camera under ``context.<image key>``."""
+    """Add the episode's first frame of every camera under ``context.<image key>`` (and its first environment
+    state under ``context.observation.environment_state``)."""
     image_keys: tuple[str, ...] | None = None
     """Cameras to load (None: all image features)."""
     episodes: tuple[int, ...] | None = None
@@ -192,6 +194,8 @@ class DemoDataset(Dataset):
             item[keys.INSTRUCTION] = choices[0]
         for key, arr in self._obs.items():
             item[key] = torch.from_numpy(arr[g])
+            if self.config.context_frame and key == keys.OBS_ENV_STATE:
+                item[keys.context_key(key)] = torch.from_numpy(arr[start])
         for key in self.image_keys:
             item[key] = self._chw(self._image(key, g))
             if self.config.context_frame:
@@ -227,6 +231,8 @@ class DemoDataset(Dataset):
             batch[keys.INSTRUCTION] = [self.instructions[t][0] for t in task]
         for key, arr in self._obs.items():
             batch[key] = torch.from_numpy(arr[ids])
+            if self.config.context_frame and key == keys.OBS_ENV_STATE:
+                batch[keys.context_key(key)] = torch.from_numpy(arr[start])  # (B, E) the episode's first state
         for key in self.image_keys:
             batch[key] = self._images_chw(key, ids)  # (B, C, H, W)
             if self.config.context_frame:

@@ -144,7 +144,7 @@ def chunk_predictor(policy, instruction: str, first_frame: torch.Tensor
             return specialist(frame, state)[0].numpy()
 
         return predict
-    key = policy.config.image_key
+    key = policy.observation_key
 
     def predict_full(frame: torch.Tensor, state: torch.Tensor) -> np.ndarray:
         batch = {key: frame, keys.context_key(key): first_frame, keys.OBS_STATE: state,
@@ -161,9 +161,12 @@ def run_episode(policy, env, instruction: str, reset_seed: int, action_mode: str
     policy.reset()
     obs, _ = env.reset(seed=reset_seed)
     image_key = env.image_key
+    use_state = getattr(policy.config, "obs", "image") == "state"
 
     def inputs(o: dict[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
-        return frame_tensor(o[image_key]), torch.from_numpy(o[keys.OBS_STATE]).float()[None]  # (1,3,H,W), (1,S)
+        # (1, 3, H, W) frame, or (1, E) environment state for obs 'state'; (1, S) proprio
+        seen = torch.from_numpy(o[keys.OBS_ENV_STATE]).float()[None] if use_state else frame_tensor(o[image_key])
+        return seen, torch.from_numpy(o[keys.OBS_STATE]).float()[None]
 
     frame, state = inputs(obs)
     predict = chunk_predictor(policy, instruction, frame)
@@ -218,8 +221,9 @@ def env_config(run: Run, cfg: VLAEvalConfig, task: str):
 
     env = run.info["env"]
     limit = cfg.max_episode_steps or env.get("max_episode_steps") or 500
+    render = getattr(run.policy.config, "obs", "image") == "image"  # obs 'state' needs no camera
     return MetaWorldConfig(task=task, seed=cfg.seed, camera=env["camera"], image_size=int(env["image_size"]),
-                           max_episode_steps=int(limit))
+                           max_episode_steps=int(limit), render=render)
 
 
 def _run_items(run: Run, cfg: VLAEvalConfig, items: list[dict[str, Any]], report: Callable[[dict], None]) -> None:

@@ -195,7 +195,10 @@ def data_fields(root: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     elif image_key not in images:
         raise DatasetError(f"{info}: features: no '{image_key}' (image features: {images})")
     out = {"image_key": image_key}
-    for key, fld in ((keys.OBS_STATE, "state_dim"), (keys.ACTION, "action_dim")):
+    widths = [(keys.OBS_STATE, "state_dim"), (keys.ACTION, "action_dim")]
+    if overrides.get("obs") == "state":
+        widths.append((keys.OBS_ENV_STATE, "env_state_dim"))
+    for key, fld in widths:
         if key not in meta.features:
             raise DatasetError(f"{info}: features: no '{key}' feature")
         shape = meta.features[key].shape
@@ -210,13 +213,18 @@ def data_fields(root: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def open_dataset(root: str | Path, chunk_size: int, image_key: str, paraphrase: bool) -> DemoDataset:
+def open_dataset(root: str | Path, chunk_size: int, image_key: str, paraphrase: bool, obs: str = "image"
+                 ) -> DemoDataset:
     """The training dataset (checked on open by ``check_dataset``: files, schema, NaN/inf values), chunks of
-    ``chunk_size`` actions, one camera, the episode's first frame as context."""
+    ``chunk_size`` actions, one camera, the episode's first frame as context (``obs: state``: no camera, the
+    environment state and its first value instead)."""
     ds = DemoDataset(root, DatasetConfig(chunk_size=chunk_size, paraphrase=paraphrase, context_frame=True,
-                                         image_keys=(image_key,)))
+                                         image_keys=(image_key,) if obs == "image" else ()))
     if len(ds) == 0:
         raise DatasetError(f"{Path(root) / INFO_PATH}: the dataset has no frames")
+    if obs == "state" and keys.OBS_ENV_STATE not in ds.obs_keys:
+        raise DatasetError(f"{Path(root) / INFO_PATH}: features: no '{keys.OBS_ENV_STATE}' (obs 'state' needs the "
+                           f"simulator state)")
     return ds
 
 
@@ -286,7 +294,7 @@ def prepare(cfg: VLATrainConfig, text: TextEncoder | None = None) -> tuple[DemoD
         pcfg = make_config(cfg.policy, cfg.preset, **{**overrides, **fields})
     except TypeError as e:
         raise ValueError(f"policy_overrides: {e}") from e
-    ds = open_dataset(root, pcfg.chunk_size, pcfg.image_key, cfg.paraphrase)
+    ds = open_dataset(root, pcfg.chunk_size, pcfg.image_key, cfg.paraphrase, pcfg.obs)
     torch.manual_seed(cfg.seed)
     if text is not None and text.name != pcfg.text_encoder:
         text = None

@@ -40,11 +40,13 @@ from hyperpolicy import keys
 from hyperpolicy.runs.errors import CheckpointError
 from hyperpolicy.utils.config import config_from_dict
 from hyperpolicy.utils.io import atomic_path, atomic_write_json, sha256_file
-from hyperpolicy.vla.encoders import VISION_KINDS, ImageAugment, TextEncoder, build_vision
+from hyperpolicy.vla.encoders import VISION_KINDS, ImageAugment, StateEncoder, TextEncoder, build_vision
 from hyperpolicy.vla.policies.heads import HEAD_KINDS, ActionHead
 
 Batch = dict[str, Any]
 CONFIG_FILE, WEIGHTS_FILE = "config.json", "model.safetensors"
+OBS_KINDS = ("image", "state")
+"""``VLAConfig.obs``: the camera frame, or the simulator's full state in its place."""
 PRESET_NAMES = ("thesis", "cpu")
 """Model-size presets every VLA policy answers (``VLAConfig.presets``): ``thesis`` is the thesis' size
 (Octo-Small's for the monolithic VLA), ``cpu`` fits a 2-core machine."""
@@ -64,6 +66,16 @@ class VLAConfig:
     """Actions of each predicted chunk that ``select_action`` executes before predicting again (<= K)."""
     image_key: str = "observation.images.corner"
     """Batch key of the camera image the policy sees."""
+    obs: str = "image"
+    """What replaces proprio's missing object information: ``image`` (the camera frame through the vision encoder)
+    or ``state`` (the simulator's full state, ``observation.environment_state``, through an MLP tokenizer: the
+    benchmark's fast check; no camera is rendered)."""
+    env_state_dim: int = 39
+    """E: width of ``observation.environment_state`` (``obs: state``; Meta-World 39)."""
+    state_tokens: int = 4
+    """``obs: state``: tokens the state tokenizer makes (they stand where the image tokens stand)."""
+    state_token_dim: int = 64
+    """``obs: state``: width of those tokens."""
     text_encoder: str = "minilm"
     """Frozen text encoder: ``minilm`` (the packaged all-MiniLM-L6-v2) or a local transformers folder (e.g. T5)."""
     max_text_tokens: int = 32
@@ -118,6 +130,10 @@ class VLAConfig:
                 raise ValueError(f"{name}.{f} must be positive, got {getattr(self, f)}")
         if self.n_action_steps > self.chunk_size:
             raise ValueError(f"{name}.n_action_steps ({self.n_action_steps}) > chunk_size ({self.chunk_size})")
+        if self.obs not in OBS_KINDS:
+            raise ValueError(f"{name}.obs: '{self.obs}' not in {OBS_KINDS}")
+        if min(self.env_state_dim, self.state_tokens, self.state_token_dim) <= 0:
+            raise ValueError(f"{name}: env_state_dim, state_tokens and state_token_dim must be positive")
         if self.vision not in VISION_KINDS:
             raise ValueError(f"{name}.vision: '{self.vision}' not in {VISION_KINDS}")
         if self.vision == "dinov2" and not self.vision_dir:
@@ -191,9 +207,12 @@ class VLAPolicy(nn.Module):
                 raise ValueError(f"text encoder '{text_encoder.name}' given, but config.text_encoder is "
                                  f"'{c.text_encoder}'")
             self.text = text_encoder or TextEncoder(c.text_encoder, c.max_text_tokens)
-        self.vision = build_vision(c.vision, image_size=c.image_size, cnn_channels=c.cnn_channels,
-                                   vit_patch=c.vit_patch, vit_dim=c.vit_dim, vit_layers=c.vit_layers,
-                                   vit_heads=c.vit_heads, vit_mlp=c.vit_mlp, folder=c.vision_dir)
+        if c.obs == "state":
+            self.vision = StateEncoder(c.env_state_dim, c.state_token_dim, c.state_tokens)
+        else:
+            self.vision = build_vision(c.vision, image_size=c.image_size, cnn_channels=c.cnn_channels,
+                                       vit_patch=c.vit_patch, vit_dim=c.vit_dim, vit_layers=c.vit_layers,
+                                       vit_heads=c.vit_heads, vit_mlp=c.vit_mlp, folder=c.vision_dir)
         if c.freeze_vision:
             self.vision.requires_grad_(False)
         self.augment = ImageAugment(c.aug_shift, c.aug_crop_scale, c.aug_brightness, c.aug_contrast,
@@ -217,6 +236,12 @@ class VLAPolicy(nn.Module):
                 raise ValueError(f"set_stats: '{key}' statistics have shape {tuple(m.shape)}, expected ({dim},)")
             mean.copy_(m)
             std.copy_(s.clamp_min(eps))
+        if self.config.obs == "state":
+            if keys.OBS_ENV_STATE not in stats:
+                raise KeyError(f"set_stats: obs 'state' needs statistics for '{keys.OBS_ENV_STATE}' (have "
+                               f"{sorted(stats)})")
+            st = stats[keys.OBS_ENV_STATE]
+            self.vision.set_stats(torch.as_tensor(st["mean"]).float(), torch.as_tensor(st["std"]).float())
 
     def normalize_state(self, state: torch.Tensor) -> torch.Tensor:
         return (state - self.state_mean) / self.state_std
@@ -226,10 +251,21 @@ class VLAPolicy(nn.Module):
 
     # --- batch access -----------------------------------------------------------------------------------
 
+    @property
+    def observation_key(self) -> str:
+        """Batch key of what the vision encoder reads: ``config.image_key``, or the environment state (``obs``)."""
+        return keys.OBS_ENV_STATE if self.config.obs == "state" else self.config.image_key
+
     def images(self, batch: Batch, key: str | None = None) -> torch.Tensor:
-        """The batch's frames under ``key`` (default: ``config.image_key``), augmented in training."""
-        key = key or self.config.image_key
+        """The batch's frames under ``key`` (default: ``observation_key``), augmented in training; with ``obs:
+        state`` the (B, E) environment states, as they are."""
+        key = key or self.observation_key
         x = batch_key(batch, key, type(self).__name__)
+        if self.config.obs == "state":
+            if not torch.is_tensor(x) or x.dim() != 2:
+                raise ValueError(f"{type(self).__name__}: '{key}' must be a (B, {self.config.env_state_dim}) "
+                                 f"tensor, got {tuple(x.shape) if torch.is_tensor(x) else type(x).__name__}")
+            return x.float()
         if not torch.is_tensor(x) or x.dim() != 4:
             raise ValueError(f"{type(self).__name__}: '{key}' must be a (B, 3, H, W) tensor in [0, 1], got "
                              f"{tuple(x.shape) if torch.is_tensor(x) else type(x).__name__}")

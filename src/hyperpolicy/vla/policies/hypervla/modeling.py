@@ -136,10 +136,11 @@ class HyperVLAPolicy(VLAPolicy):
         return self.hn(text, pad, cls)
 
     def first_image(self, batch: Batch) -> torch.Tensor | None:
-        """The episode's first frame for the HN: ``context.<image_key>`` (augmented in training)."""
+        """The episode's first frame for the HN: ``context.<image_key>`` (augmented in training; with ``obs:
+        state`` the episode's first environment state)."""
         if not self.config.hn_first_image:
             return None
-        return self.images(batch, keys.context_key(self.config.image_key))
+        return self.images(batch, keys.context_key(self.observation_key))
 
     def embed(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         params = self.generated_params(instructions_of(batch), self.first_image(batch))  # {name: (B, *shape)}
@@ -151,7 +152,7 @@ class HyperVLAPolicy(VLAPolicy):
         """One HN call for U episodes: instruction(s) (U strings, or one for a (1, 3, H, W) frame) and their
         first frames (U, 3, H, W) in [0, 1] -> the :class:`Specialist` that acts for the whole episode."""
         instructions = [instruction] if isinstance(instruction, str) else list(instruction)
-        if first_image is not None and first_image.dim() == 3:
+        if first_image is not None and first_image.dim() == (3 if self.config.obs == "image" else 1):
             first_image = first_image[None]
         if self.config.hn_first_image and first_image is None:
             raise ValueError("HyperVLA.generate: this policy reads the episode's first image (hn_first_image)")
@@ -174,7 +175,8 @@ class HyperVLAPolicy(VLAPolicy):
         and first frame (``context.<image_key>``, else the current frame: at an episode's first step they
         are the same); later calls run the cached specialist only."""
         if self._specialist is None:
-            first = batch.get(keys.context_key(self.config.image_key), batch.get(self.config.image_key))
+            key = self.observation_key
+            first = batch.get(keys.context_key(key), batch.get(key))
             self._specialist = self.generate(instructions_of(batch), first)
         if not self._queue:
             images = self.images(batch)  # eval mode: no augmentation
