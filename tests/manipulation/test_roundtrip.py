@@ -73,6 +73,28 @@ def test_context_frame_is_episode_start(synthetic_dataset):
     assert torch.equal(ctx, ds[8][IMG]) and not torch.equal(ctx, item[IMG])
 
 
+def test_context_environment_state_is_the_episode_start(tmp_path):
+    """A dataset with ``observation.environment_state`` gives its episode-start value as context (obs 'state'), in
+    items and in vectorised batches alike; without the feature there is no such key."""
+    from hyperpolicy.data.lerobot import Feature
+
+    env = keys.OBS_ENV_STATE
+    writer = DatasetWriter.create(tmp_path / "d", {**synthetic_features(), env: Feature("float32", (3,), None)},
+                                  fps=10, robot_type="test")
+    for e, n in enumerate((4, 3)):
+        frames = synthetic_frames(n, e)
+        frames[env] = np.stack([np.arange(n) + 100 * e] * 3, 1).astype(np.float32)  # (T, 3)
+        writer.add_episode(frames, SYN_TASKS[e], [])
+    writer.flush()
+    ds = DemoDataset(tmp_path / "d", DatasetConfig(image_keys=()))
+    item = ds[6]  # episode 1, frame 2
+    assert item[env].tolist() == [102.0] * 3 and item[keys.context_key(env)].tolist() == [100.0] * 3
+    batch = ds.get_batch([1, 6])
+    assert batch[keys.context_key(env)].tolist() == [[0.0] * 3, [100.0] * 3]
+    assert IMG not in batch  # image_keys=(): no frame decoded
+    assert keys.context_key(env) not in DemoDataset(tmp_path / "d", DatasetConfig(context_frame=False))[6]
+
+
 def test_paraphrase_sampling(synthetic_dataset):
     ds = DemoDataset(synthetic_dataset, paraphrase=True)
     seen = {ds[0][keys.INSTRUCTION] for _ in range(60)}

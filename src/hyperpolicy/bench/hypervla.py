@@ -259,7 +259,7 @@ def step_cost(run, latency: bool = True) -> dict[str, Any]:
     import torch
 
     from hyperpolicy import keys
-    from hyperpolicy.distill.cost import _onnx_latency, median_us
+    from hyperpolicy.distill.cost import median_us, onnx_latency
     from hyperpolicy.envs.manipulation.instructions import instruction
     from hyperpolicy.nn.flops import count_params, measured_flops
 
@@ -299,7 +299,7 @@ def step_cost(run, latency: bool = True) -> dict[str, Any]:
         with torch.no_grad():
             out["step_latency_us"] = median_us(step_fn, n=200, warmup=20)
         if pc.head == "mse":  # the diffusion head's sampling loop draws noise: not one static graph
-            us, note = _onnx_latency(step_module, (frame, state), ["observation", "state"])
+            us, note = onnx_latency(step_module, (frame, state), ["observation", "state"])
             out["step_latency_onnx_us"], out["onnx_note"] = us, note
         else:
             out["step_latency_onnx_us"], out["onnx_note"] = None, "diffusion head: not exported"
@@ -639,29 +639,38 @@ def markdown(p: dict, variants: list[str], tasks: list[str], name: str = "hyperv
     missing = [v for v in planned if v not in variants]
     if missing:
         lines += [f"Not finished yet: {', '.join(LABELS[v] for v in missing)}.", ""]
-    lines += ["| task | " + " | ".join(LABELS[v] for v in variants) + " |",
-              "| --- | " + " | ".join("---:" for _ in variants) + " |"]
+    triv = p.get("trivial") or {}
+    kinds = list(triv)
+
+    def group(values: dict[str, float], precise: bool | None) -> float | None:
+        members = [t for t in tasks if precise is None or (t in PRECISE_TASKS) == precise]
+        return float(np.mean([values[t] for t in members])) if members else None
+
+    lines += ["| task | " + " | ".join(LABELS[v] for v in variants) + "".join(f" | {k} action" for k in kinds) + " |",
+              "| --- | " + " | ".join("---:" for _ in variants) + " | ---:" * len(kinds) + " |"]
     for t in tasks:
-        lines.append(f"| {t} | " + " | ".join(fmt(res[v]["success"][t]) for v in variants) + " |")
-    lines.append("| **mean** | " + " | ".join(f"**{res[v]['mean_success']:.2f}**" for v in variants) + " |")
+        lines.append(f"| {t} | " + " | ".join(fmt(res[v]["success"][t]) for v in variants)
+                     + "".join(f" | {fmt(triv[k]['success'].get(t))}" for k in kinds) + " |")
+    lines.append("| **mean** | " + " | ".join(f"**{res[v]['mean_success']:.2f}**" for v in variants)
+                 + "".join(f" | {fmt(triv[k]['mean_success'])}" for k in kinds) + " |")
     if any(t in PRECISE_TASKS for t in tasks) and any(t not in PRECISE_TASKS for t in tasks):
         lines.append("| mean, large-object tasks | " + " | ".join(fmt(res[v]["mean_success_large_object"])
-                                                           for v in variants) + " |")
+                                                           for v in variants)
+                     + "".join(f" | {fmt(group(triv[k]['success'], False))}" for k in kinds) + " |")
         lines.append("| mean, precise-position tasks | " + " | ".join(fmt(res[v]["mean_success_precise"])
-                                                               for v in variants) + " |")
+                                                               for v in variants)
+                     + "".join(f" | {fmt(group(triv[k]['success'], True))}" for k in kinds) + " |")
     lines.append("| mean, unseen paraphrases | " + " | ".join(fmt(res[v]["mean_success_paraphrase"])
-                                                          for v in variants) + " |")
-    lines.append("| seeds | " + " | ".join(str(res[v]["seeds_done"]) for v in variants) + " |")
-    triv = p.get("trivial") or {}
+                                                          for v in variants) + " | –" * len(kinds) + " |")
+    lines.append("| seeds | " + " | ".join(str(res[v]["seeds_done"]) for v in variants) + " | –" * len(kinds) + " |")
     lines.append("| mean success per seed | " + " | ".join(
-        ", ".join(f"{x['mean_success']:.2f}" for x in res[v]["seeds"].values()) for v in variants) + " |")
-    if triv:
-        lines += ["", "What a policy that learned nothing reaches on the same layouts (mean success, per task): "
-                  + "; ".join(f"{k} action {v['mean_success']:.2f} ("
-                              + ", ".join(f"{t.removesuffix('-v3')} {x:.1f}" for t, x in v["success"].items()) + ")"
-                              for k, v in triv.items()) + "."]
+        ", ".join(f"{x['mean_success']:.2f}" for x in res[v]["seeds"].values()) for v in variants)
+        + " | –" * len(kinds) + " |")
+    if kinds:
+        lines += ["", "Zero / random action: what a policy that learned nothing reaches on the same layouts (uniform "
+                  "random actions in [-1, 1])."]
     lines += ["", "Large-object tasks: every task not in " + ", ".join(PRECISE_TASKS) + " (the precise-position "
-              "tasks, whose goal is a 1-2 pixel dot at 64 px).", ""]
+              "tasks; at 64 px their goal is a 1-2 pixel dot).", ""]
     lines += ["## Cost per control step (thesis Table 8.5)", "",
               "| method | trainable params | params run per step | FLOPs per step | latency per step, eager | "
               "latency per step, ONNX | HN call per episode | training time | training samples/s |",

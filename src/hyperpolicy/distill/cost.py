@@ -32,8 +32,8 @@ from hyperpolicy.policies.metamorph.model import transformer_analytic_flops
 from hyperpolicy.runtime import Specialist
 from hyperpolicy.utils.tensors import to_torch
 
-__all__ = ["policy_row", "specialist_row", "student_row", "teacher_row", "torch_policy_row",
-           "transformer_analytic_flops"]
+__all__ = ["median_us", "onnx_latency", "policy_row", "specialist_row", "student_row", "teacher_row",
+           "torch_policy_row", "transformer_analytic_flops"]
 
 
 def median_us(fn, n: int = 300, warmup: int = 20) -> float:
@@ -58,8 +58,8 @@ def robot_obs(robot: str | Path, task: str, task_overrides: dict, bounds) -> dic
     return {k: v[None] for k, v in obs.items()}
 
 
-def _onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
-                  names: list[str]) -> tuple[float | None, str]:
+def onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
+                 names: list[str]) -> tuple[float | None, str]:
     """(median onnxruntime latency in us, note). None with the reason if the graph does not export."""
     import onnxruntime as ort
 
@@ -76,6 +76,9 @@ def _onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
         given = {n: x.numpy() for n, x in zip(names, inputs)}
         feed = {i.name: given[i.name] for i in sess.get_inputs()}  # the exporter drops unused inputs (MLP context)
         return median_us(lambda: sess.run(None, feed)), ""
+
+
+_onnx_latency = onnx_latency  # TEMPORARY alias for a running benchmark process (vla-bench); to be removed
 
 
 class _ActorWrapper(torch.nn.Module):
@@ -113,14 +116,14 @@ def policy_row(name: str, policy: torch.nn.Module, actor: torch.nn.Module, obs: 
     keys = [OBS_PROPRIO, OBS_CONTEXT]
     extra = {k: v for k, v in obs.items() if k not in keys}
     inputs = tuple(obs[k] for k in keys)
-    row["onnx_us"], row["onnx_note"] = _onnx_latency(_ActorWrapper(policy, keys, extra, generated), inputs, keys)
+    row["onnx_us"], row["onnx_note"] = onnx_latency(_ActorWrapper(policy, keys, extra, generated), inputs, keys)
     if generated is not None:
         row["generation_flops"] = measured_flops(generate)
         row["generation_us"] = median_us(generate, n=30, warmup=3)
         regen = lambda: policy.action_mean(obs)  # noqa: E731 - generates again inside every call
         row["flops_counter_regen"] = measured_flops(regen)
         row["eager_us_regen"] = median_us(regen)
-        row["onnx_us_regen"], row["onnx_note_regen"] = _onnx_latency(_ActorWrapper(policy, keys, extra), inputs, keys)
+        row["onnx_us_regen"], row["onnx_note_regen"] = onnx_latency(_ActorWrapper(policy, keys, extra), inputs, keys)
     return row
 
 
