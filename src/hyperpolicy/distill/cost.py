@@ -78,9 +78,6 @@ def onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
         return median_us(lambda: sess.run(None, feed)), ""
 
 
-_onnx_latency = onnx_latency  # TEMPORARY alias for a running benchmark process (vla-bench); to be removed
-
-
 class _ActorWrapper(torch.nn.Module):
     """A policy's deployed step as a function of plain tensors (for ONNX export): ``action_mean``, or with
     ``generated`` the actor's step that reuses the generated tensors (they become graph constants)."""
