@@ -78,7 +78,7 @@ def test_it_writes_json_markdown_and_plot_with_every_method(bench):
     # the specialist runs the vision encoder and the generated head only: fewer parameters than the HN holds
     assert hv["step_params"] < hv["trainable_params"] and hv["generated_params"] > 0
     assert mono["step_params"] == mono["trainable_params"]
-    assert "1 (generates" in md
+    assert "params generated" in md
     assert (tmp / "docs" / "hypervla.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((tmp / "docs" / "hypervla.json").read_text()) == payload
 
