@@ -224,7 +224,10 @@ def data_fields(root: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     elif image_key not in images:
         raise DatasetError(f"{info}: features: no '{image_key}' (image features: {images})")
     out = {"image_key": image_key}
-    for key, fld in ((keys.OBS_STATE, "state_dim"), (keys.ACTION, "action_dim")):
+    widths = [(keys.OBS_STATE, "state_dim"), (keys.ACTION, "action_dim")]
+    if overrides.get("obs") == "state":
+        widths.append((keys.OBS_ENV_STATE, "env_state_dim"))
+    for key, fld in widths:
         if key not in meta.features:
             raise DatasetError(f"{info}: features: no '{key}' feature")
         shape = meta.features[key].shape
@@ -240,15 +243,19 @@ def data_fields(root: Path, overrides: dict[str, Any]) -> dict[str, Any]:
 
 
 def open_dataset(root: str | Path, chunk_size: int, image_key: str, paraphrase: bool,
-                 episodes_per_task: int | None = None) -> DemoDataset:
+                 episodes_per_task: int | None = None, obs: str = "image") -> DemoDataset:
     """The training dataset (checked on open by ``check_dataset``: files, schema, NaN/inf values), chunks of
-    ``chunk_size`` actions, one camera, the episode's first frame as context; with ``episodes_per_task`` K, the
-    first K episodes of every task (``few_shot_episodes``)."""
+    ``chunk_size`` actions, one camera, the episode's first frame as context (``obs: state``: no camera, the
+    environment state and its first value instead); with ``episodes_per_task`` K, the first K episodes of every
+    task (``few_shot_episodes``)."""
     episodes = None if episodes_per_task is None else tuple(few_shot_episodes(root, episodes_per_task))
     ds = DemoDataset(root, DatasetConfig(chunk_size=chunk_size, paraphrase=paraphrase, context_frame=True,
-                                         image_keys=(image_key,), episodes=episodes))
+                                         image_keys=(image_key,) if obs == "image" else (), episodes=episodes))
     if len(ds) == 0:
         raise DatasetError(f"{Path(root) / INFO_PATH}: the dataset has no frames")
+    if obs == "state" and keys.OBS_ENV_STATE not in ds.obs_keys:
+        raise DatasetError(f"{Path(root) / INFO_PATH}: features: no '{keys.OBS_ENV_STATE}' (obs 'state' needs the "
+                           f"simulator state)")
     return ds
 
 
@@ -369,7 +376,8 @@ def prepare(cfg: VLATrainConfig, text: TextEncoder | None = None, policy_config:
 def _build(cfg: VLATrainConfig, cls: type[VLAPolicy], pcfg, root: Path, text: TextEncoder | None
            ) -> tuple[DemoDataset, VLAPolicy, dict[str, Any]]:
     """The dataset, the seeded policy of config ``pcfg`` with the dataset's statistics, the env settings."""
-    ds = open_dataset(root, pcfg.chunk_size, pcfg.image_key, cfg.paraphrase, cfg.episodes_per_task)
+    ds = open_dataset(root, pcfg.chunk_size, pcfg.image_key, cfg.paraphrase, cfg.episodes_per_task,
+                      getattr(pcfg, "obs", "image"))
     torch.manual_seed(cfg.seed)
     if text is not None and text.name != pcfg.text_encoder:
         text = None

@@ -148,7 +148,7 @@ class AdaptedVLA(VLAPolicy):
         """The base's readout (B, d) with ``adapters`` on its Transformer; images augmented by this policy's
         augmentation in training (the base itself stays in eval mode)."""
         self.check_adapters(adapters)
-        batch = {**batch, self.config.image_key: self.images(batch)}
+        batch = {**batch, self.observation_key: self.images(batch)}
         lora = {p[len(TRANSFORMER):]: ab for p, ab in adapters.items()}
         z, _ = self.base.embed(batch, lora=lora, lora_scale=self.scale)
         return z

@@ -127,7 +127,7 @@ class HyperLoRAPolicy(AdaptedVLA):
         """One HN call for the episode (the instruction's adapters); then the adapted VLA alone at every step:
         ``predict(frame (1, 3, H, W), state (1, S)) -> chunk (1, K, A)`` in env units."""
         adapters = self.generate(instruction)  # {path: (A (1, R, in), B (1, out, R))}
-        key = self.config.image_key
+        key = self.observation_key
 
         @torch.no_grad()
         def predict(frame: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
