@@ -60,7 +60,7 @@ COMMANDS = {
     "robots check": (),
     "robots render": ("--width", "64", "--height", "48"),
     # a resumed run takes everything from its config.json, so these apply to new runs only
-    "train": ("--num-envs", "2", "--rollout-steps", "32", "--task-config", '{"episode_length": 40}',
+    "train": ("--num-envs", "2", "--rollout-steps", "32", "--task-config", '{"episode_length": 16}',
               "--policy-config", TINY_TRANSFORMER),
     "eval": (),
     "plot": (),

@@ -302,12 +302,16 @@ def _ddp_error(ddp, one) -> tuple[float, float]:
 
 
 def test_ddp_two_ranks_equal_one_process_with_the_same_global_batch(teacher, robots, tmp_path):
+    # two robots with the same number of actuators: every rank's share has as many valid action slots
+    import itertools
+
     from hyperpolicy.distill.collect import collect
     from hyperpolicy.morphology.mjcf import from_mjcf
 
-    # two robots with the same number of actuators: every rank's share has as many valid action slots
-    assert from_mjcf(robots[1]).num_actuators == from_mjcf(robots[2]).num_actuators
-    data = collect(teacher, robots[1:3], 48, tmp_path / "d", envs_per_robot=2, robots_per_batch=2, seed=0,
+    pair = [list(p) for p in itertools.combinations(robots[:3], 2)
+            if from_mjcf(p[0]).num_actuators == from_mjcf(p[1]).num_actuators]
+    assert pair, "the test needs two training robots with the same number of actuators"
+    data = collect(teacher, pair[0], 48, tmp_path / "d", envs_per_robot=2, robots_per_batch=2, seed=0,
                    progress=False, log=lambda s: None)
     ddp, one = _ddp_and_one_process(data, tmp_path)
     check = json.loads((ddp / "ddp_check.json").read_text())
@@ -321,7 +325,7 @@ def test_ddp_two_ranks_equal_one_process_with_the_same_global_batch(teacher, rob
 def test_ddp_equals_one_process_when_ranks_hold_different_actuator_counts(data_dir, robots, tmp_path):
     from hyperpolicy.morphology.mjcf import from_mjcf
 
-    assert len({from_mjcf(r).num_actuators for r in robots[:3]}) > 1  # 9, 8, 8 actuators
+    assert len({from_mjcf(r).num_actuators for r in robots[:3]}) > 1  # 8, 4, 8 actuators
     ddp, one = _ddp_and_one_process(data_dir, tmp_path)
     diff, moved = _ddp_error(ddp, one)
     # with each rank dividing by its own valid-slot count this was 1.9e-4 vs a move of 1.2e-3 (issue 9)

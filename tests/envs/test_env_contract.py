@@ -164,6 +164,7 @@ def test_exploration_rewards_new_cells_once():
     assert task.num_visited == 1
     qx = env.model.jnt_qposadr[env.model.body_jntadr[env.sim.torso]]
     env.data.qpos[qx] += 1.5  # teleport the robot one cell ahead
+    env.data.qpos[qx + 1] += 0.5  # and off the y = 0 cell boundary, which a standing robot's torso sways across
     mujoco.mj_forward(env.model, env.data)
     _, r1, _, _, i1 = env.step(np.zeros(env.action_space.shape))
     _, r2, _, _, i2 = env.step(np.zeros(env.action_space.shape))

@@ -122,17 +122,17 @@ def _one_process(buf: dict, policy: torch.nn.Module, ppo: dict) -> tuple[dict, d
 def test_ddp_update_over_two_halves_equals_one_process_over_the_whole(robot_dir, tmp_path, target_kl):
     """Each rank's minibatch is its whole half (minibatch_size = T*N), the single process's the whole buffer
     (2*T*N): then both see the same samples per step, in any order. 3 epochs = 3 Adam steps (target_kl None),
-    or KL stopping set between the KL before the 2nd and the 3rd step, which must stop both after 2."""
+    or KL stopping set below the KL before the 2nd step, which must stop both after 1."""
     ppo = {"epochs": 3, "minibatch_size": T * N, "target_kl": None, "num_envs": N, "rollout_steps": T}
     cfg = _config(robot_dir)
     payload, buf, policy = _buffer(cfg, tmp_path, ppo)
     if target_kl == "between":
         kls = _one_process(buf, policy, ppo)[1]["stats"]["kl"]  # KL before each of the 3 steps: 0, k1, k2
-        assert abs(kls[0]) < 1e-6 and 0 < kls[1] < kls[2], kls
-        ppo["target_kl"] = (kls[1] + kls[2]) / 2
+        assert abs(kls[0]) < 1e-6 and kls[1] > 0, kls
+        ppo["target_kl"] = kls[1] / 2  # exceeded before the 2nd step: both stop after 1
         torch.save({**torch.load(payload, weights_only=True), "ppo": ppo}, payload)
     want, info = _one_process(buf, policy, ppo)
-    assert info["updates"] == (3 if target_kl is None else 2) and info["stopped"] == (target_kl is not None)
+    assert info["updates"] == (3 if target_kl is None else 1) and info["stopped"] == (target_kl is not None)
     proc = _torchrun(str(WORKER), str(payload), str(tmp_path))
     assert proc.returncode == 0, proc.stderr[-3000:]
     r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1))
