@@ -17,6 +17,7 @@ tensors go through NCCL and the CPU tensors the trainers reduce still work.
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -58,8 +59,13 @@ def init_distributed() -> bool:
 
 
 def shutdown_distributed(started: bool) -> None:
-    """Leave the process group if ``started`` (what :func:`init_distributed` returned)."""
+    """Leave the process group if ``started`` (what :func:`init_distributed` returned). On the normal path the
+    ranks first meet at a barrier, so none tears the group down while another still finishes its last
+    collective (rank 1 once aborted there, "terminate called without an active exception", after rank 0 left);
+    while an exception propagates (called from a ``finally``) the other ranks may never arrive, so no barrier."""
     if started and _active():
+        if sys.exc_info()[0] is None:
+            torch.distributed.barrier()
         torch.distributed.destroy_process_group()
 
 
