@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from hyperpolicy.bench.common import cached_evaluation
 from hyperpolicy.bench.hypervla import BenchSettingsError, check_settings
 from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
@@ -187,27 +188,14 @@ def evaluate(run_dir: Path, group: str, tasks: tuple[str, ...], args, work: Path
              ) -> dict[str, Any]:
     """Closed-loop success per task of one run on one task group (cached in WORK/eval while run and settings
     match); with one worker in this process, on the envs of ``envs`` (made once for all runs)."""
-    from hyperpolicy.runs import RunDir
-    from hyperpolicy.utils.io import atomic_write_json
     from hyperpolicy.vla.evaluate import VLAEvalConfig, evaluate_vla
 
     cfg = VLAEvalConfig(tasks=tasks, episodes_per_task=args.eval_episodes, seed=args.eval_seed, workers=args.workers,
                         max_episode_steps=args.eval_max_steps, progress=not args.no_progress)
-    cache = work / "eval" / f"{run_dir.name}__{group}.json"
-    ckpt = RunDir(run_dir).last_checkpoint()  # a run trained anew (same step count) is evaluated anew
-    key = {"eval": cfg.to_dict() | {"progress": None, "workers": None}, "step": run.step, "run": str(run_dir),
-           "checkpoint": [ckpt.name, ckpt.stat().st_mtime_ns] if ckpt is not None else None}
-    if cache.exists():
-        try:
-            saved = json.loads(cache.read_text())
-        except (OSError, json.JSONDecodeError):
-            saved = {}
-        if saved.get("key") == json.loads(json.dumps(key)):
-            print(f"[bench] {cache}: already evaluated, reusing it")
-            return saved["result"]
-    result = evaluate_vla(run_dir, cfg, run=run if cfg.workers == 1 else None, log=lambda s: None, envs=envs)
-    atomic_write_json(cache, {"key": key, "result": result})
-    return result
+    return cached_evaluation(
+        work / "eval" / f"{run_dir.name}__{group}.json", cfg, run_dir, run.step,
+        lambda: evaluate_vla(run_dir, cfg, run=run if cfg.workers == 1 else None, log=lambda s: None, envs=envs),
+        run=str(run_dir))
 
 
 def cost(policy, n_adaptation: int) -> dict[str, Any]:

@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from hyperpolicy.bench.common import cached_evaluation
 from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
 METHODS = ("hypervla", "monolithic", "base")
@@ -310,8 +311,6 @@ def evaluate(run_dir: Path, args, tasks: tuple[str, ...], work: Path, text, para
              ) -> dict[str, Any]:
     """Closed-loop success per task of one run (reused from WORK/eval while the run and the settings match);
     ``paraphrases``: every episode is told an unseen paraphrase instead of the canonical instruction."""
-    from hyperpolicy.runs import RunDir
-    from hyperpolicy.utils.io import atomic_write_json
     from hyperpolicy.vla.evaluate import VLAEvalConfig, evaluate_vla
     from hyperpolicy.vla.train import load_vla_run
 
@@ -319,21 +318,8 @@ def evaluate(run_dir: Path, args, tasks: tuple[str, ...], work: Path, text, para
                         max_episode_steps=args.eval_max_steps, paraphrases=paraphrases,
                         progress=not args.no_progress)
     run = load_vla_run(run_dir, text=text)
-    cache = work / "eval" / f"{run_dir.name}{'_para' if paraphrases else ''}.json"
-    ckpt = RunDir(run_dir).last_checkpoint()  # a run trained anew (same step count) is evaluated anew
-    key = {"eval": cfg.to_dict() | {"progress": None, "workers": None}, "step": run.step,
-           "checkpoint": [ckpt.name, ckpt.stat().st_mtime_ns] if ckpt is not None else None}
-    if cache.exists():
-        try:
-            saved = json.loads(cache.read_text())
-        except (OSError, json.JSONDecodeError):
-            saved = {}
-        if saved.get("key") == json.loads(json.dumps(key)):
-            print(f"[bench] {cache}: already evaluated, reusing it")
-            return saved["result"]
-    result = evaluate_vla(run_dir, cfg, run=run if cfg.workers == 1 else None)
-    atomic_write_json(cache, {"key": key, "result": result})
-    return result
+    return cached_evaluation(work / "eval" / f"{run_dir.name}{'_para' if paraphrases else ''}.json", cfg, run_dir,
+                             run.step, lambda: evaluate_vla(run_dir, cfg, run=run if cfg.workers == 1 else None))
 
 
 TRIVIAL = ("zero", "random")
