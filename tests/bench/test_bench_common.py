@@ -1,9 +1,13 @@
-"""The helpers the benchmark commands share: the evaluation cache (no simulator: a stand-in evaluation)."""
+"""The helpers the benchmark commands share: the evaluation cache (no simulator: a stand-in evaluation) and the
+parsing of comma lists of choices."""
 
 from __future__ import annotations
 
 import json
 import os
+import re
+
+import pytest
 
 from hyperpolicy.bench.common import cached_evaluation
 from hyperpolicy.runs import RunDir
@@ -35,3 +39,14 @@ def test_an_evaluation_is_reused_while_config_step_fields_and_checkpoint_match(t
     cache.write_text("{not json")
     assert evaluate() == {"n": 6} and json.loads(cache.read_text())["result"] == {"n": 6}
     assert len(calls) == 6
+
+
+def test_a_comma_list_of_choices_keeps_its_order_and_refuses_unknown_names():
+    from hyperpolicy.bench.common import parse_choices
+
+    assert parse_choices(" b, a,,", ("a", "b", "c"), "--methods") == ["b", "a"]
+    assert parse_choices("", ("a", "b"), "--methods") == []
+    with pytest.raises(ValueError, match=re.escape("--methods: unknown ['x']; choose from ['a', 'b']")):
+        parse_choices("a,x", ("a", "b"), "--methods")
+    with pytest.raises(ValueError, match=re.escape("--methods: unknown []; choose from ['a', 'b']")):
+        parse_choices(" , ", ("a", "b"), "--methods", required=True)

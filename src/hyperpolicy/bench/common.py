@@ -3,12 +3,23 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from hyperpolicy.vla.evaluate import VLAEvalConfig
+
+
+def parse_choices(text: str, choices: Iterable[str], flag: str, required: bool = False) -> list[str]:
+    """A comma list of names (``--methods a,b``) -> the names in their order; a name outside ``choices`` (or, with
+    ``required``, no name at all) is a ValueError naming ``flag`` and the choices."""
+    choices = list(choices)
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in choices]
+    if unknown or (required and not names):
+        raise ValueError(f"{flag}: unknown {unknown}; choose from {choices}")
+    return names
 
 
 def cached_evaluation(cache: Path, cfg: VLAEvalConfig, run_dir: Path, step: int,

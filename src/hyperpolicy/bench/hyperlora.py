@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from hyperpolicy.bench.common import cached_evaluation
+from hyperpolicy.bench.common import cached_evaluation, parse_choices
 from hyperpolicy.bench.hypervla import BenchSettingsError, check_settings
 from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
@@ -218,10 +218,7 @@ def run(args) -> int:
     t_start = time.perf_counter()
     machine = start_machine_record()
     work, docs = Path(args.work), Path(args.docs)
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown or not methods:
-        raise ValueError(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
+    methods = parse_choices(args.methods, METHODS, "--methods", required=True)
     shots = parse_int_list(args.shots, "--shots")
     for flag, value in (("--seeds", args.seeds), ("--steps", args.steps), ("--eval-episodes", args.eval_episodes),
                         ("--source-episodes", args.source_episodes), ("--batch-size", args.batch_size),

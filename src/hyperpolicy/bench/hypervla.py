@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from hyperpolicy.bench.common import cached_evaluation
+from hyperpolicy.bench.common import cached_evaluation, parse_choices
 from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
 METHODS = ("hypervla", "monolithic", "base")
@@ -406,10 +406,7 @@ def run(args) -> int:
     machine = start_machine_record()
     resolve_preset(args)
     work, docs = Path(args.work), Path(args.docs)
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise ValueError(f"--methods: unknown {unknown}; choose from {list(METHODS)}")
+    methods = parse_choices(args.methods, METHODS, "--methods")
     ablations = list(ABLATIONS) if args.ablations.strip() == "all" else \
         [a.strip() for a in args.ablations.split(",") if a.strip()]
     unknown = [a for a in ablations if a not in ABLATIONS]

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hyperpolicy.bench.common import parse_choices
 from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
 METHODS = {
@@ -97,10 +98,7 @@ def run(args) -> int:
     t_start = time.perf_counter()
     machine = start_machine_record()
     work, docs = Path(args.work), Path(args.docs)
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise ValueError(f"--methods: unknown {unknown}; choose from {sorted(METHODS)}")
+    methods = parse_choices(args.methods, sorted(METHODS), "--methods")
     sets = _robot_sets(work, args.train_robots, args.test_robots)
     eval_sets = ["train", "test", *[f"variants_{p}" for p in VARIANT_PARAMS]]
     results: dict = {"methods": {}, "sr_mlp": {}}
