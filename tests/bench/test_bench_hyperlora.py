@@ -10,8 +10,7 @@ import pytest
 from hyperpolicy.bench.hyperlora import METHODS
 from hyperpolicy.cli import main
 from hyperpolicy.envs.manipulation.splits import load_split
-from vla.tiny_models import make_tiny_bert
-from vla.vla_data import TINY, gl_unavailable_reason
+from vla.vla_data import TINY
 
 SIZE = 16
 SPLIT = {"name": "tiny", "source": ["reach-v3"], "adaptation": ["button-press-v3"], "unseen": ["handle-press-v3"],
@@ -19,12 +18,8 @@ SPLIT = {"name": "tiny", "source": ["reach-v3"], "adaptation": ["button-press-v3
 
 
 @pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    reason = gl_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no offscreen OpenGL backend: {reason}")
-    tmp = tmp_path_factory.mktemp("bench_hyperlora")
-    text = make_tiny_bert(tmp / "tiny_bert")
+def bench(bench_tmp):
+    tmp, text = bench_tmp, bench_tmp / "tiny_bert"
     (tmp / "split.json").write_text(json.dumps(SPLIT))
     overrides = {"source": {**TINY["monolithic"], "layers": 2, "text_encoder": str(text)},
                  "hyperlora": {"hn_dim": 16, "hn_layers": 1, "hn_heads": 2, "hn_mlp": 32}, "mt-lora": {"rank": 2}}
@@ -63,18 +58,15 @@ def test_it_writes_json_markdown_and_plot_for_every_method_and_group(bench):
     assert json.loads((tmp / "docs" / "hyperlora.json").read_text()) == payload
 
 
-def test_a_second_invocation_reuses_data_runs_and_evaluations(bench, capsys):
+def test_a_second_invocation_reuses_data_runs_and_evaluations(bench, rerun):
     tmp, argv, payload = bench
     runs = tmp / "work" / "runs"
-    before = {p: p.stat().st_mtime_ns for p in runs.rglob("*") if p.is_file()}
-    capsys.readouterr()
-    assert main(argv) == 0
-    out = capsys.readouterr().out
+    out, before, after = rerun(argv, runs)
     assert "demonstrations already collected" in out and f"{runs / 'source'}: already trained" in out
     for m in METHODS:
         assert f"{runs / f'{m}_k1_s0'}: already trained (2 steps), reusing it" in out
         assert f"{m}_k1_s0__adaptation.json: already evaluated, reusing it" in out
-    assert {p: p.stat().st_mtime_ns for p in runs.rglob("*") if p.is_file()} == before
+    assert after == before
     again = json.loads((tmp / "out.json").read_text())
     assert again["results"] == payload["results"]
 

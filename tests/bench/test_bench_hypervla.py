@@ -9,19 +9,14 @@ import pytest
 
 from hyperpolicy.bench.hypervla import METHODS
 from hyperpolicy.cli import main
-from vla.tiny_models import make_tiny_bert
-from vla.vla_data import TINY, gl_unavailable_reason
+from vla.vla_data import TINY
 
 SIZE = 16
 
 
 @pytest.fixture(scope="module")
-def bench(tmp_path_factory):
-    reason = gl_unavailable_reason()
-    if reason is not None:
-        pytest.skip(f"no offscreen OpenGL backend: {reason}")
-    tmp = tmp_path_factory.mktemp("bench_hypervla")
-    text = make_tiny_bert(tmp / "tiny_bert")
+def bench(bench_tmp):
+    tmp, text = bench_tmp, bench_tmp / "tiny_bert"
     overrides = {"all": {"text_encoder": str(text)}, **{m: {**TINY[m], "cnn_channels": [8, 16]} for m in METHODS}}
     argv = ["bench", "hypervla", "--tasks", "reach-v3", "--episodes-per-task", "2",
             "--image-size", str(SIZE), "--steps", "3", "--batch-size", "4", "--eval-episodes", "1",
@@ -108,18 +103,15 @@ def test_the_state_observation_variant_reuses_the_demos_and_renders_nothing(benc
     assert (tmp / "docs_state" / "hypervla_state.md").exists() and not (tmp / "docs_state" / "hypervla.md").exists()
 
 
-def test_a_second_invocation_reuses_data_runs_and_evaluations(bench, capsys):
+def test_a_second_invocation_reuses_data_runs_and_evaluations(bench, rerun):
     tmp, argv, payload = bench
     runs = tmp / "work" / "runs"
-    before = {p: p.stat().st_mtime_ns for p in runs.rglob("*") if p.is_file()}
-    capsys.readouterr()
-    assert main(argv) == 0
-    out = capsys.readouterr().out
+    out, before, after = rerun(argv, runs)
     assert "demonstrations already collected" in out
     for m in (*METHODS, "hv_no_image"):
         assert f"{runs / f'{m}_s0'}: already trained (3 steps), reusing it" in out
         assert f"{m}_s0.json: already evaluated, reusing it" in out
-    assert {p: p.stat().st_mtime_ns for p in runs.rglob("*") if p.is_file()} == before
+    assert after == before
     again = json.loads((tmp / "out.json").read_text())
     for m in METHODS:
         assert again["methods"][m]["success"] == payload["methods"][m]["success"]
