@@ -9,7 +9,8 @@ from hyperpolicy import keys
 from hyperpolicy.nn.diffusion import DDPMSchedule, sinusoidal_embedding
 from hyperpolicy.vla.policies import load_policy
 
-from .test_policies import IMG, NAMES, NO_AUG, make_batch, set_random_stats, tiny
+from .test_policies import IMG, NAMES, NO_AUG, make_batch, tiny
+from .vla_data import set_random_stats
 
 
 def test_cosine_schedule_and_forward_process():

@@ -26,6 +26,7 @@ from hyperpolicy.vla.policies.hyperlora import (
 )
 
 from .test_policies import NO_AUG, TINY
+from .vla_data import overfit, set_random_stats
 
 IMG = keys.image_key("corner")
 TASKS = ("press the button", "open the door")
@@ -44,14 +45,6 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(old)
-
-
-def set_random_stats(policy, seed=1):
-    g = torch.Generator().manual_seed(seed)
-    policy.set_stats({
-        keys.OBS_STATE: {"mean": torch.randn(4, generator=g), "std": torch.rand(4, generator=g) + 0.5},
-        keys.ACTION: {"mean": torch.randn(4, generator=g) * 0.1, "std": torch.rand(4, generator=g) + 0.5},
-    })
 
 
 @pytest.fixture(scope="module")
@@ -474,15 +467,7 @@ def test_overfits_two_tasks_with_the_adapters_alone(tiny_text, base_dir, two_tas
     the actions. 100 Adam steps must cut the loss 5x (measured 22x; with no gradient reaching the hypernetwork
     the loss would not move)."""
     policy = adapted("hyperlora", tiny_text, base_dir, train_head=False).train()
-    opt = torch.optim.Adam(policy.param_groups(lr=3e-3), lr=3e-3)
-    first = None
-    for _ in range(100):
-        loss, info = policy(two_task_batch)
-        first = info["loss"] if first is None else first
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    final = policy(two_task_batch)[1]["loss"]
+    first, final = overfit(policy, two_task_batch, steps=100, lr=3e-3)
     assert final < first / 5, f"loss {first:.3f} -> {final:.3f}"
 
 

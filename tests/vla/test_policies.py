@@ -21,6 +21,7 @@ from hyperpolicy.vla.policies import (
 from hyperpolicy.vla.policies.monolithic import block_attention_mask
 
 from .tiny_models import make_tiny_dinov2
+from .vla_data import overfit, set_random_stats
 
 IMG = keys.image_key("corner")
 CTX = keys.context_key(IMG)
@@ -51,14 +52,6 @@ def make_batch(B=4, seed=0, instructions=None, K=4):
         keys.INSTRUCTION: instructions or ["press the button", "open the door", "close the drawer",
                                            "press the button"][:B],
     }
-
-
-def set_random_stats(policy, seed=1):
-    g = torch.Generator().manual_seed(seed)
-    policy.set_stats({
-        keys.OBS_STATE: {"mean": torch.randn(4, generator=g), "std": torch.rand(4, generator=g) + 0.5},
-        keys.ACTION: {"mean": torch.randn(4, generator=g) * 0.1, "std": torch.rand(4, generator=g) + 0.5},
-    })
 
 
 # ---- loss and gradients -------------------------------------------------------------------------------
@@ -405,15 +398,7 @@ def test_overfits_a_tiny_batch(name, tiny_text):
     60-240x for the three policies; a policy whose gradients miss a part stays near the start)."""
     policy = tiny(name, tiny_text, **NO_AUG).train()
     batch = make_batch(B=8, seed=5, instructions=["press the button"] * 4 + ["open the door"] * 4)
-    opt = torch.optim.Adam(policy.param_groups(lr=2e-3), lr=2e-3)
-    first = None
-    for _ in range(100):
-        loss, info = policy(batch)
-        first = info["loss"] if first is None else first
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    final = policy(batch)[1]["loss"]
+    first, final = overfit(policy, batch, steps=100, lr=2e-3)
     assert final < first / 10, f"{name}: loss {first:.3f} -> {final:.3f}"
 
 
@@ -479,16 +464,8 @@ def test_state_observation_policies_learn_from_the_state_and_save_exactly(name, 
     policy.set_stats(stats)
     assert torch.equal(policy.vision.mean, torch.full((6,), 0.5)) and policy.vision.std[-1] > 0  # floored
     batch = state_batch()
-    opt = torch.optim.Adam(policy.param_groups(lr=3e-3), lr=3e-3)
-    policy.train()
-    first = None
-    for _ in range(150):
-        loss, info = policy(batch)
-        first = info["loss"] if first is None else first
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    assert policy(batch)[1]["loss"] < first / 10
+    first, final = overfit(policy.train(), batch, steps=150, lr=3e-3)
+    assert final < first / 10
     policy.eval().save_pretrained(tmp_path / "p")
     loaded = load_policy(tmp_path / "p", text_encoder=tiny_text if name != "base" else None)
     assert loaded.config.obs == "state"

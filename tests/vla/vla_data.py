@@ -1,11 +1,13 @@
-"""A tiny Meta-World-like demonstration dataset written with the data layer (no simulator needed), and tiny
-policy sizes, for the VLA training and evaluation tests."""
+"""A tiny Meta-World-like demonstration dataset written with the data layer (no simulator needed), tiny policy
+sizes, random normaliser statistics and an Adam loop that overfits one batch, for the VLA policy, training and
+evaluation tests."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from hyperpolicy import keys
 from hyperpolicy.data.lerobot import DatasetWriter, Feature
@@ -63,3 +65,26 @@ def gl_unavailable_reason() -> str | None:
     from hyperpolicy.utils.gl import offscreen_gl_problem
 
     return offscreen_gl_problem()
+
+
+def set_random_stats(policy, seed=1):
+    """Seeded random state and action statistics (4-d), as a dataset would set them."""
+    g = torch.Generator().manual_seed(seed)
+    policy.set_stats({
+        keys.OBS_STATE: {"mean": torch.randn(4, generator=g), "std": torch.rand(4, generator=g) + 0.5},
+        keys.ACTION: {"mean": torch.randn(4, generator=g) * 0.1, "std": torch.rand(4, generator=g) + 0.5},
+    })
+
+
+def overfit(policy, batch, steps: int, lr: float) -> tuple[float, float]:
+    """``steps`` Adam steps (over ``policy.param_groups(lr)``) on one ``batch``: (the first step's loss, the loss
+    after the last step)."""
+    opt = torch.optim.Adam(policy.param_groups(lr=lr), lr=lr)
+    first = None
+    for _ in range(steps):
+        loss, info = policy(batch)
+        first = info["loss"] if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return first, policy(batch)[1]["loss"]
