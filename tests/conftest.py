@@ -8,6 +8,8 @@ Only tests about the real UNIMAL release need its files, kept outside the reposi
 (``../shared/unimal/train`` next to the checkout, or ``$HYPERPOLICY_UNIMAL_DIR``). They ask for the
 ``unimal_dir`` / ``unimal_files`` fixtures or carry ``requires_unimal``; without the files they skip,
 and one line at the end of the run says how many did and why.
+
+``one_torch_thread`` runs a test on one torch thread (modules of tiny-tensor tests ask for it).
 """
 
 from __future__ import annotations
@@ -96,6 +98,16 @@ def unimal_files(unimal_dir) -> list[Path]:
 
 def gym_asset(name: str) -> Path:
     return GYM_ASSETS / f"{name}.xml"
+
+
+@pytest.fixture
+def one_torch_thread():
+    """The test runs on one torch intra-op thread, the old count restored after (a module of tiny-tensor tests
+    asks for it with ``pytestmark = pytest.mark.usefixtures("one_torch_thread")``)."""
+    from hyperpolicy.utils.io import torch_threads
+
+    with torch_threads(1):
+        yield
 
 
 def _skip_reason(report) -> str:

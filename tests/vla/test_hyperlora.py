@@ -39,12 +39,7 @@ NAMES = sorted(LORA)
 TARGETS = [f"transformer.layers.{i}.{fc}" for i in range(2) for fc in ("ff1", "ff2")]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
