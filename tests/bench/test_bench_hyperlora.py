@@ -37,6 +37,46 @@ def bench(tmp_path_factory):
     return tmp, argv, json.loads((tmp / "out.json").read_text())
 
 
+@pytest.fixture(scope="module")
+def state_bench(bench):
+    """The same tiny benchmark with ``--obs state`` in its own work folder, written as ``--name hyperlora_state``."""
+    tmp, argv, _ = bench
+    argv = [*argv, "--obs", "state", "--name", "hyperlora_state"]
+    for flag, value in (("--work", tmp / "work_state"), ("--json", tmp / "out_state.json")):
+        argv[argv.index(flag) + 1] = str(value)
+    assert main(argv) == 0
+    return tmp, argv, json.loads((tmp / "out_state.json").read_text())
+
+
+def test_a_state_obs_run_adapts_a_state_source_and_records_obs(state_bench, capsys):
+    tmp, argv, payload = state_bench
+    work = tmp / "work_state"
+    assert payload["settings"]["obs"] == "state" and json.loads((work / "settings.json").read_text())["obs"] == "state"
+    assert "--obs state" in payload["command"] and "--name hyperlora_state" in payload["command"]
+    md = (tmp / "docs" / "hyperlora_state.md").read_text()
+    assert f"Produced by `{payload['command']}`" in md and "39-D state instead of the camera frame" in md
+    assert "![success by K](hyperlora_state.png)" in md and (tmp / "docs" / "hyperlora_state.png").is_file()
+    assert json.loads((tmp / "docs" / "hyperlora_state.json").read_text()) == payload
+    assert json.loads((tmp / "docs" / "hyperlora.json").read_text())["settings"]["obs"] == "image"  # kept
+    src = json.loads((work / "runs" / "source" / "config.json").read_text())
+    assert src["policy_config"]["obs"] == "state"
+    for m in METHODS:
+        (run,) = payload["results"][m]["runs"].values()
+        assert run["steps"] == 2 and 0 <= run["adaptation"] <= 1
+        cfg = json.loads((work / "runs" / f"{m}_k1_s0" / "config.json").read_text())
+        assert cfg["policy_config"]["obs"] == "state" and cfg["pretrained"] == str(work / "runs" / "source")
+    # image and state runs never share a work folder, and a source VLA trained on the other observations is refused
+    mixed = [*argv]
+    mixed[mixed.index("--obs") + 1] = "image"
+    capsys.readouterr()
+    assert main(mixed) == 2 and 'obs: "state" there, "image" now' in capsys.readouterr().err
+    other = [*argv, "--source", str(tmp / "work" / "runs" / "source")]
+    other[other.index("--work") + 1] = str(tmp / "work_other")
+    assert main(other) == 2
+    err = capsys.readouterr().err
+    assert "policy_config.obs is 'image', but --obs is 'state'" in err and "Traceback" not in err
+
+
 def test_it_writes_json_markdown_and_plot_for_every_method_and_group(bench):
     tmp, _, payload = bench
     res = payload["results"]

@@ -517,3 +517,48 @@ def test_cli_lora_export(tiny_text, base_dir, tmp_path, capsys):
         err = capsys.readouterr().err
         assert message in err and "Traceback" not in err, (argv, err)
         assert not (tmp_path / "b").exists(), "nothing half-written"
+
+
+# ---- a base that reads the simulator state (obs: state) ------------------------------------------------------
+
+
+ENV_DIM = 6
+
+
+def set_state_stats(policy, seed):
+    g = torch.Generator().manual_seed(seed)
+    policy.set_stats({
+        keys.OBS_STATE: {"mean": torch.randn(4, generator=g), "std": torch.rand(4, generator=g) + 0.5},
+        keys.ACTION: {"mean": torch.randn(4, generator=g) * 0.1, "std": torch.rand(4, generator=g) + 0.5},
+        keys.OBS_ENV_STATE: {"mean": torch.randn(ENV_DIM, generator=g), "std": torch.rand(ENV_DIM, generator=g) + 0.5},
+    })
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_state_obs_base_is_adapted_with_its_state_encoder_frozen(name, tiny_text, tmp_path):
+    torch.manual_seed(0)
+    base = make_policy("monolithic", "cpu", text=tiny_text, **BASE_SIZES, obs="state", env_state_dim=ENV_DIM)
+    set_state_stats(base, seed=1)
+    base_dir = base.eval().save_pretrained(tmp_path / "base")
+    policy = adapted(name, tiny_text, base_dir)
+    assert policy.config.obs == "state" and policy.observation_key == keys.OBS_ENV_STATE
+    assert policy.vision is policy.base.vision and not any(p.requires_grad for p in policy.vision.parameters())
+    trained = {id(p) for g in policy.param_groups(1e-3) for p in g["params"]}
+    assert not trained & {id(p) for p in policy.base.parameters()} and trained
+    # the adaptation data's statistics reach the action head only: the frozen state encoder keeps the base's
+    set_state_stats(policy, seed=5)
+    assert torch.equal(policy.vision.mean, base.vision.mean) and torch.equal(policy.vision.std, base.vision.std)
+    assert not torch.equal(policy.action_mean, base.action_mean)
+    B = 3
+    g = torch.Generator().manual_seed(0)
+    batch = {**make_batch(B), keys.OBS_ENV_STATE: torch.randn(B, ENV_DIM, generator=g)}  # no frames read
+    del batch[IMG]
+    policy.train()
+    loss, _ = policy(batch)
+    loss.backward()
+    assert all(p.grad is None for p in policy.base.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.parameters() if id(p) in trained)
+    perturb(policy)
+    policy.eval()
+    loaded = load_policy(policy.save_pretrained(tmp_path / "p"), tiny_text)  # the base comes from its folder
+    assert torch.equal(policy.predict_action_chunk(batch), loaded.predict_action_chunk(batch))

@@ -16,7 +16,11 @@ One command, resumable, every step reusing what an earlier invocation finished:
     #        adapter for them: n/a); source tasks after adaptation (forgetting; ST-LoRA: n/a); the source VLA
     #        itself on all three groups as the reference. Results cached in WORK/eval/<run>__<group>.json
     # REPORT docs/results/hyperlora.{json,md,png}: success by K (adaptation, unseen, source), trainable
-    #        parameters and adapter memory for T tasks
+    #        parameters and adapter memory for T tasks (--name picks the file stem)
+
+``--obs state`` swaps the camera frame for the simulator's 39-D state (``VLAConfig.obs``, as bench hypervla): the
+source VLA is pretrained on it and every adapted method inherits it from its base (the demonstrations always record
+the state); the frozen base includes the state encoder.
 
 WORK/settings.json records what decides the data and the runs; a later invocation with other values is refused,
 naming the file and the fields (bench hypervla's rule).
@@ -62,11 +66,12 @@ def register(sub) -> None:
     p = sub.add_parser("hyperlora", help="HyperLoRA vs MT-LoRA vs ST-LoRA adapting a monolithic VLA (~2 h on 2 cores)",
                        description="Pretrains (or reuses) a monolithic VLA on the source tasks, adapts it with each "
                                    "method from K demonstrations per adaptation task, evaluates closed loop on the "
-                                   "adaptation, unseen and source tasks, and writes hyperlora.md/.json/.png to "
+                                   "adaptation, unseen and source tasks, and writes NAME.md/.json/.png to "
                                    "--docs. A rerun continues where it stopped.")
     p.add_argument("--work", default="runs/bench_hyperlora", help="demos, runs and eval results (default %(default)s)")
     p.add_argument("--docs", default="docs/results", help="markdown + JSON + PNG output folder (default %(default)s)")
     p.add_argument("--json", default=None, help="also write the results JSON here")
+    p.add_argument("--name", default="hyperlora", help="file stem of the results in --docs (default %(default)s)")
     p.add_argument("--split", default="hyperlora", help="task split: a committed name or a JSON file (default "
                                                         "%(default)s: splits/hyperlora.json)")
     p.add_argument("--max-adaptation-tasks", type=int, default=None, help="use only the first N adaptation tasks")
@@ -85,6 +90,8 @@ def register(sub) -> None:
     p.add_argument("--lr", type=float, default=1e-3, help="adaptation peak learning rate (default %(default)s)")
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--camera", default="corner")
+    p.add_argument("--obs", default="image", choices=["image", "state"],
+                   help="image: camera frame + proprio; state: the simulator's full state instead of the frame")
     p.add_argument("--policy-overrides", default=None, metavar="JSON",
                    help='JSON object {"source"|"all"|method: {field: value}}: policy config fields changed from '
                         'the cpu presets ("all": every adapted method)')
@@ -112,8 +119,9 @@ def parse_int_list(text: str, flag: str) -> list[int]:
     return sorted(values)
 
 
-def parse_overrides(text: str | None, methods: list[str]) -> dict[str, dict[str, Any]]:
-    """``--policy-overrides`` -> {"source": ..., method: ...} ("all" merged under each adapted method's own)."""
+def parse_overrides(text: str | None, methods: list[str], obs: str = "image") -> dict[str, dict[str, Any]]:
+    """``--policy-overrides`` (+ ``--obs``) -> {"source": ..., method: ...} ("all" merged under each adapted
+    method's own; ``obs: state`` under every one: an adapted method must match its base's)."""
     raw: dict[str, Any] = {}
     if text:
         try:
@@ -128,11 +136,13 @@ def parse_overrides(text: str | None, methods: list[str]) -> dict[str, dict[str,
                              f"{list(METHODS)}")
     from hyperpolicy.vla.policies import make_config
 
+    obs_field = {"obs": "state"} if obs == "state" else {}
+    source = {**obs_field, **raw.get("source", {})}
     try:
-        make_config("monolithic", "cpu", **raw.get("source", {}))
+        make_config("monolithic", "cpu", **source)
     except (TypeError, ValueError) as e:
         raise ValueError(f"--policy-overrides: source: {e}") from None
-    return {"source": dict(raw.get("source", {})), **{m: {**raw.get("all", {}), **raw.get(m, {})} for m in methods}}
+    return {"source": source, **{m: {**obs_field, **raw.get("all", {}), **raw.get(m, {})} for m in methods}}
 
 
 def task_groups(args) -> dict[str, tuple[str, ...]]:
@@ -242,14 +252,16 @@ def run(args) -> int:
             raise ValueError(f"{flag} must be >= 1, got {value}")
     if args.forgetting_tasks < 0:
         raise ValueError(f"--forgetting-tasks must be >= 0, got {args.forgetting_tasks}")
+    if not args.name or Path(args.name).name != args.name or args.name.startswith("."):
+        raise ValueError(f"--name: expected a plain file stem (no folders), got {args.name!r}")
     # ---- SPLIT
     groups = task_groups(args)
-    overrides = parse_overrides(args.policy_overrides, methods)
+    overrides = parse_overrides(args.policy_overrides, methods, args.obs)
     source_run = Path(args.source) if args.source else work / "runs" / "source"
     check_settings(work, {"split": {k: list(v) for k, v in groups.items() if k != "forgetting"},
                           "shots": shots, "source": str(args.source) if args.source else None,
                           "source_episodes": args.source_episodes, "source_steps": args.source_steps,
-                          "image_size": args.image_size, "camera": args.camera, "steps": args.steps,
+                          "image_size": args.image_size, "camera": args.camera, "obs": args.obs, "steps": args.steps,
                           "batch_size": args.batch_size, "lr": args.lr, "policy_overrides": overrides})
     timings_path = work / "train_seconds.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
@@ -269,6 +281,10 @@ def run(args) -> int:
         if raw.get("policy") != "monolithic":
             raise BenchSettingsError(f"{RunDir(source_run).config_path}: policy is {raw.get('policy')!r}; --source "
                                      f"needs a 'monolithic' VLA run")
+        src_obs = (raw.get("policy_config") or {}).get("obs", "image")
+        if src_obs != args.obs:
+            raise BenchSettingsError(f"{RunDir(source_run).config_path}: policy_config.obs is {src_obs!r}, but --obs "
+                                     f"is {args.obs!r}; adapt a source VLA trained on the same observations")
         if not RunDir(source_run).is_complete():
             print(f"[bench] {source_run}: not finished; adapting its newest checkpoint")
     else:
@@ -334,7 +350,7 @@ def run(args) -> int:
         "settings": {"split": args.split, "tasks": {k: list(v) for k, v in groups.items()}, "shots": shots,
                      "seeds": args.seeds, "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
                      "source_steps": args.source_steps, "source_episodes": args.source_episodes,
-                     "image_size": args.image_size, "camera": args.camera, "preset": "cpu",
+                     "image_size": args.image_size, "camera": args.camera, "obs": args.obs, "preset": "cpu",
                      "policy_overrides": overrides, "eval_episodes_per_task": args.eval_episodes,
                      "eval_seed": args.eval_seed, "eval_max_steps": args.eval_max_steps, "action_mode": "first"},
         "methods": methods,
@@ -343,13 +359,12 @@ def run(args) -> int:
         "minutes_this_invocation": (time.perf_counter() - t_start) / 60,
     }
     docs.mkdir(parents=True, exist_ok=True)
-    plot(payload, docs / "hyperlora.png")
-    atomic_write_text(docs / "hyperlora.md", markdown(payload))
-    atomic_write_json(docs / "hyperlora.json", payload)
+    plot(payload, docs / f"{args.name}.png")
+    atomic_write_text(docs / f"{args.name}.md", markdown(payload, args.name))
+    atomic_write_json(docs / f"{args.name}.json", payload)
     if args.json:
         atomic_write_json(args.json, payload)
-    print(f"[bench] wrote {docs / 'hyperlora.md'}, {docs / 'hyperlora.json'}, {docs / 'hyperlora.png'} "
-          f"in {payload['minutes_this_invocation']:.1f} min")
+    print(f"[bench] wrote {docs / args.name}.md, .json and .png in {payload['minutes_this_invocation']:.1f} min")
     return 0
 
 
@@ -402,18 +417,22 @@ def _bytes(n: int) -> str:
     return f"{n} B"
 
 
-def markdown(p: dict) -> str:
+def markdown(p: dict, name: str = "hyperlora") -> str:
     s, res, methods = p["settings"], p["results"], p["methods"]
     tasks = s["tasks"]
     src = res["source"]
+    obs = ("the simulator's 39-D state instead of the camera frame" if s.get("obs") == "state" else
+           f"{s['image_size']} px {s['camera']} camera frame") + " + proprio"
     lines = [
         "# HyperLoRA vs MT-LoRA vs ST-LoRA: adapting a pretrained monolithic VLA (Meta-World, closed loop)", "",
         f"Produced by `{p['command']}` on {p['date']}.", "",
         f"Machine: {machine_markdown(p['machine'])}.", "",
+        f"Observations: {obs}.", "",
         f"Source: the monolithic VLA (`cpu` preset) pretrained on {len(tasks['source'])} tasks "
         f"({src['step']:,} steps; `{src['run']}`). Adaptation: {len(tasks['adaptation'])} tasks outside MT10 with "
         f"reliable scripted experts (split `{s['split']}`), K demonstrations each, {s['steps']:,} steps of batch "
-        f"{s['batch_size']} per run (LR {s['lr']:g}), {s['seeds']} seed(s); the base is frozen, adapters (or "
+        f"{s['batch_size']} per run (LR {s['lr']:g}), {s['seeds']} seed(s); the base (its image or state encoder "
+        f"included) is frozen, adapters (or "
         f"HyperLoRA's hypernetwork) and the action head are trained. Evaluation: new layouts (MT1 seed "
         f"{s['eval_seed']}), {s['eval_episodes_per_task']} episode(s) per task, at most {s['eval_max_steps']} steps, "
         f"first action of each chunk; {len(tasks['unseen'])} unseen tasks zero-shot, the first "
@@ -453,7 +472,7 @@ def markdown(p: dict) -> str:
                   "here mean nothing)."]
     elif checks:
         lines += ["", "Targets (issue 12): " + "; ".join(checks) + "."]
-    lines += ["", "![success by K](hyperlora.png)", ""]
+    lines += ["", f"![success by K]({name}.png)", ""]
     return "\n".join(lines) + "\n"
 
 

@@ -165,12 +165,17 @@ class AdaptedVLA(VLAPolicy):
 
     def set_stats(self, stats: dict[str, dict[str, torch.Tensor]], eps: float = 1e-3) -> None:
         """The action statistics of the adaptation data (the trained head predicts in them); the state
-        statistics stay the base's (its frozen proprio tokenizer was trained on them)."""
-        keep = (self.state_mean.clone(), self.state_std.clone())
+        statistics stay the base's (its frozen proprio tokenizer was trained on them), and so do the frozen
+        encoder's buffers (``obs: state``: the environment-state statistics of the base's ``StateEncoder``, which
+        checkpoints do not hold)."""
+        keep = [b.clone() for b in (self.state_mean, self.state_std)]
+        vision = {k: v.clone() for k, v in self.vision.state_dict().items()}
         super().set_stats(stats, eps)
         with torch.no_grad():
             self.state_mean.copy_(keep[0])
             self.state_std.copy_(keep[1])
+            for k, v in self.vision.state_dict().items():
+                v.copy_(vision[k])
 
     # --- counting --------------------------------------------------------------------------------------
 
