@@ -59,12 +59,13 @@ def test_a_state_obs_run_adapts_a_state_source_and_records_obs(state_bench, caps
     assert json.loads((tmp / "docs" / "hyperlora_state.json").read_text()) == payload
     assert json.loads((tmp / "docs" / "hyperlora.json").read_text())["settings"]["obs"] == "image"  # kept
     src = json.loads((work / "runs" / "source" / "config.json").read_text())
-    assert src["policy_config"]["obs"] == "state"
+    assert src["policy_config"]["obs"] == "state" and src["ema_decay"] == 0.999  # the preset's, for the source
     for m in METHODS:
         (run,) = payload["results"][m]["runs"].values()
         assert run["steps"] == 2 and 0 <= run["adaptation"] <= 1
         cfg = json.loads((work / "runs" / f"{m}_k1_s0" / "config.json").read_text())
         assert cfg["policy_config"]["obs"] == "state" and cfg["pretrained"] == str(work / "runs" / "source")
+        assert cfg["ema_decay"] == payload["settings"]["ema_decay"] == 0.99  # --ema-decay's default
     # image and state runs never share a work folder, and a source VLA trained on the other observations is refused
     mixed = [*argv]
     mixed[mixed.index("--obs") + 1] = "image"

@@ -88,6 +88,10 @@ def register(sub) -> None:
     p.add_argument("--steps", type=int, default=300, help="adaptation steps per run (default %(default)s)")
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3, help="adaptation peak learning rate (default %(default)s)")
+    p.add_argument("--ema-decay", type=float, default=0.99,
+                   help="EMA decay of the adaptation runs, whose EMA weights are evaluated (default %(default)s: "
+                        "0.99^300 = 5 %% of the step-1 weights left after 300 steps; the preset's 0.999 for 2,000-step "
+                        "training would leave 74 %%, i.e. mostly the unadapted base)")
     p.add_argument("--image-size", type=int, default=64)
     p.add_argument("--camera", default="corner")
     p.add_argument("--obs", default="image", choices=["image", "state"],
@@ -250,6 +254,8 @@ def run(args) -> int:
                         ("--source-steps", args.source_steps), ("--collect-workers", args.collect_workers)):
         if value < 1:
             raise ValueError(f"{flag} must be >= 1, got {value}")
+    if not 0 <= args.ema_decay < 1:
+        raise ValueError(f"--ema-decay must be in [0, 1), got {args.ema_decay}")
     if args.forgetting_tasks < 0:
         raise ValueError(f"--forgetting-tasks must be >= 0, got {args.forgetting_tasks}")
     if not args.name or Path(args.name).name != args.name or args.name.startswith("."):
@@ -262,7 +268,8 @@ def run(args) -> int:
                           "shots": shots, "source": str(args.source) if args.source else None,
                           "source_episodes": args.source_episodes, "source_steps": args.source_steps,
                           "image_size": args.image_size, "camera": args.camera, "obs": args.obs, "steps": args.steps,
-                          "batch_size": args.batch_size, "lr": args.lr, "policy_overrides": overrides})
+                          "batch_size": args.batch_size, "lr": args.lr, "ema_decay": args.ema_decay,
+                          "policy_overrides": overrides})
     timings_path = work / "train_seconds.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
 
@@ -318,6 +325,7 @@ def run(args) -> int:
                         "cpu", data=str(target), policy=method, pretrained=str(source_run),
                         policy_overrides=overrides[method], episodes_per_task=k, seed=seed, steps=args.steps,
                         batch_size=args.batch_size, lr=args.lr, warmup_steps=min(50, max(1, args.steps // 10)),
+                        ema_decay=args.ema_decay,
                         checkpoint_every=max(1, min(100, args.steps)), keep_checkpoints=1,
                         progress=not args.no_progress)
                     timed(name, run_dir, lambda cfg=cfg, run_dir=run_dir: train_or_resume(cfg, run_dir, text))
@@ -349,6 +357,7 @@ def run(args) -> int:
         "machine": end_machine_record(machine),
         "settings": {"split": args.split, "tasks": {k: list(v) for k, v in groups.items()}, "shots": shots,
                      "seeds": args.seeds, "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
+                     "ema_decay": args.ema_decay,
                      "source_steps": args.source_steps, "source_episodes": args.source_episodes,
                      "image_size": args.image_size, "camera": args.camera, "obs": args.obs, "preset": "cpu",
                      "policy_overrides": overrides, "eval_episodes_per_task": args.eval_episodes,
@@ -431,7 +440,8 @@ def markdown(p: dict, name: str = "hyperlora") -> str:
         f"Source: the monolithic VLA (`cpu` preset) pretrained on {len(tasks['source'])} tasks "
         f"({src['step']:,} steps; `{src['run']}`). Adaptation: {len(tasks['adaptation'])} tasks outside MT10 with "
         f"reliable scripted experts (split `{s['split']}`), K demonstrations each, {s['steps']:,} steps of batch "
-        f"{s['batch_size']} per run (LR {s['lr']:g}), {s['seeds']} seed(s); the base (its image or state encoder "
+        f"{s['batch_size']} per run (LR {s['lr']:g}, EMA decay {s.get('ema_decay', 0.999):g}, the EMA weights "
+        f"evaluated), {s['seeds']} seed(s); the base (its image or state encoder "
         f"included) is frozen, adapters (or "
         f"HyperLoRA's hypernetwork) and the action head are trained. Evaluation: new layouts (MT1 seed "
         f"{s['eval_seed']}), {s['eval_episodes_per_task']} episode(s) per task, at most {s['eval_max_steps']} steps, "
