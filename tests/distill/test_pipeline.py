@@ -62,6 +62,29 @@ def test_generated_set_refuses_other_robots(tmp_path):
         pipeline.generated_set(tmp_path / "r", 2, seed=5, prefix="train")
 
 
+def test_a_teacher_with_held_out_robots_brings_both_sets(robot_files, tmp_path):
+    import shutil
+
+    from hyperpolicy.morphology.design import load_robot_set, load_robots, write_robot_set
+
+    teacher = tmp_path / "teacher"  # the robot layout of a packed run: robots/*.xml and the heldout/ robot set
+    (teacher / "robots").mkdir(parents=True)
+    for f in robot_files[:2]:
+        shutil.copyfile(f, teacher / "robots" / Path(f).name)
+    write_robot_set(teacher / "heldout", [*load_robots(robot_files[2]), *load_robots(robot_files[3])])
+    sets = pipeline.train_test_sets(tmp_path / "w", 2, 1, teacher)
+    assert [Path(f).stem for f in sets["train"]] == [Path(f).stem for f in robot_files[:2]]
+    assert [Path(f).stem for f in sets["test"]] == [Path(robot_files[2]).stem]
+    assert [m.name for m in load_robot_set(tmp_path / "w" / "test")] == [Path(robot_files[2]).stem]
+    assert pipeline.train_test_sets(tmp_path / "w", 2, 1, teacher) == sets  # reused
+    with pytest.raises(pipeline.PipelineError, match="holds other robots than the first 2 held-out robots"):
+        pipeline.train_test_sets(tmp_path / "w", 2, 2, teacher)
+    with pytest.raises(pipeline.PipelineError, match="holds 2 held-out robots, 3 asked for"):
+        pipeline.train_test_sets(tmp_path / "w2", 2, 3, teacher)
+    with pytest.raises(pipeline.PipelineError, match="has 2 training robots, 12 asked for"):
+        pipeline.train_test_sets(tmp_path / "w3", 12, 1, teacher)
+
+
 def test_check_teacher_robots_catches_a_changed_generator(tmp_path):
     files = pipeline.generated_set(tmp_path / "r", 12, seed=0, prefix="train")
     assert pipeline.check_teacher_robots(TEACHER, files)["policy"] == "metamorph_star"

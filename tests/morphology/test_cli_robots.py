@@ -113,3 +113,26 @@ def test_render_refuses_sizes_beyond_the_gl_limit(gen_set, tmp_path):
     with pytest.raises(ValueError, match="width"):
         robots_cli.render_png(load_robot_set(gen_set)[0], out, width=limit + 1, height=16)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_split_writes_both_sets_or_neither(tmp_path):
+    from hyperpolicy.morphology.design import check_disjoint, topology_key
+
+    pool = tmp_path / "pool"
+    assert run("generate", "--n", "8", "--seed", "4", "--out", str(pool)) == 0
+    tr, te = tmp_path / "train", tmp_path / "test"
+    assert run("split", "--robots", str(pool), "--n-train", "3", "--n-test", "2", "--out-train", str(tr),
+               "--out-test", str(te)) == 0
+    train, test = load_robot_set(tr), load_robot_set(te)
+    assert len(train) == 3 and len(test) == 2
+    assert not {topology_key(m) for m in train} & {topology_key(m) for m in test}
+    assert check_disjoint(tr, te) == {"train": 3, "test": 2}
+    assert json.loads((te / "manifest.json").read_text())["provenance"]["role"] == "test"
+    with pytest.raises(CLIError, match="already exists"):
+        run("split", "--robots", str(pool), "--n-train", "3", "--n-test", "2", "--out-train", str(tr),
+            "--out-test", str(tmp_path / "t2"))
+    # too many held-out robots asked for: an error, and neither set is written
+    with pytest.raises(RobotSetError, match="held-out robots of unseen topology asked for"):
+        run("split", "--robots", str(pool), "--n-train", "3", "--n-test", "8", "--out-train",
+            str(tmp_path / "a"), "--out-test", str(tmp_path / "b"))
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

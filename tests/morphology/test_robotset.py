@@ -102,3 +102,44 @@ def test_check_disjoint_by_name_and_by_content(tmp_path, robots):
     xml.write_text(xml.read_text().replace("  ", "\t"))
     with pytest.raises(RobotSetError, match=rf"same morphology \(1\): copy \(test\) = {robots[2].name}"):
         check_disjoint(train, renamed)
+
+
+def _with_parents(morph, parents):
+    import dataclasses
+
+    limbs = [dataclasses.replace(morph.limbs[i], parent=p) for i, p in enumerate(parents)]
+    return morph.replace(limbs=limbs, contact_excludes=[])
+
+
+def test_topology_key_is_the_canonical_tree_shape(robots):
+    from hyperpolicy.morphology.design import topology_key
+
+    m = robots[0]
+    assert m.num_limbs >= 4
+    # torso with children 1 and 2, limb 1 with child 3: "(" + sorted(["(())", "()"]) + ")"
+    a = _with_parents(robots[0].replace(limbs=robots[0].limbs[:4]), [-1, 0, 0, 1])
+    assert topology_key(a) == "((())())"
+    b = _with_parents(robots[0].replace(limbs=robots[0].limbs[:4]), [-1, 0, 0, 2])  # isomorphic: child order
+    assert topology_key(b) == topology_key(a)
+    chain = _with_parents(robots[0].replace(limbs=robots[0].limbs[:4]), [-1, 0, 1, 2])
+    assert topology_key(chain) == "(((())))"
+    star = _with_parents(robots[0].replace(limbs=robots[0].limbs[:4]), [-1, 0, 0, 0])
+    assert topology_key(star) == "(()()())"
+
+
+def test_split_by_topology_holds_out_unseen_shapes_only():
+    from hyperpolicy.morphology.design import split_by_topology, topology_key
+
+    pool = generate_robots(10, seed=4)
+    train, test = split_by_topology(pool, 3, 2, seed=0)
+    assert len(train) == 3 and len(test) == 2
+    assert not {topology_key(m) for m in train} & {topology_key(m) for m in test}
+    assert not {m.name for m in train} & {m.name for m in test}
+    again = split_by_topology(list(reversed(pool)), 3, 2, seed=0)  # the pool's order does not matter
+    assert [m.name for m in again[0]] == [m.name for m in train]
+    assert [m.name for m in again[1]] == [m.name for m in test]
+    unseen = len([m for m in pool if topology_key(m) not in {topology_key(t) for t in train}])
+    with pytest.raises(RobotSetError, match=f"{unseen + 1} held-out robots of unseen topology asked for"):
+        split_by_topology(pool, 3, unseen + 1, seed=0)
+    with pytest.raises(RobotSetError, match="11 training robots asked for, the pool holds 10"):
+        split_by_topology(pool, 11, 0)

@@ -263,3 +263,21 @@ def test_pack_run_of_an_unfinished_run_is_a_finished_teacher(robot, tmp_path):
     saved, _ = load_train_config(packed)
     assert saved.ppo.total_steps == cfg.ppo.batch_size == RunDir(packed).last_state()["global_step"]
     assert json.loads((packed / "training_summary.json").read_text())["source_total_steps"] == cfg.ppo.total_steps
+
+
+def test_pack_run_ships_held_out_robots_of_unseen_topology(robot, robot_files, tmp_path):
+    from hyperpolicy.morphology.design import load_robot_set, topology_key
+    from hyperpolicy.runs.errors import CheckpointError
+
+    run = train(tiny([robot], iterations=1), tmp_path / "run", log=quiet)
+    key = topology_key(load_robot(robot))
+    unseen = [f for f in robot_files if topology_key(load_robot(f)) != key]
+    seen = [f for f in robot_files[1:] if topology_key(load_robot(f)) == key] or [robot]
+    packed = pack_run(run, tmp_path / "packed", heldout=unseen[0])
+    assert [m.name for m in load_robot_set(packed / "heldout")] == [Path(unseen[0]).stem]
+    summary = json.loads((packed / "training_summary.json").read_text())
+    assert summary["heldout"] == {Path(unseen[0]).stem: morphology_hash(load_robot(unseen[0]))}
+    # a held-out robot with a training robot's tree shape is refused, and nothing is written
+    with pytest.raises(CheckpointError, match="share a limb-tree shape with a training robot"):
+        pack_run(run, tmp_path / "bad", heldout=seen[0])
+    assert not (tmp_path / "bad").exists()

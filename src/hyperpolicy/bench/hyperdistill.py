@@ -37,7 +37,8 @@ def register(sub) -> None:
     p.add_argument("--docs", default="docs/results")
     p.add_argument("--modumorph-work", default="runs/bench_modumorph",
                    help="bench modumorph work dir: its robots and teacher runs are reused (trained if missing)")
-    p.add_argument("--teacher", default=None, help="teacher run (default: <modumorph-work>/runs/metamorph_star_s0)")
+    p.add_argument("--teacher", default=None, help="teacher run (default: <modumorph-work>/runs/metamorph_star_s0); one packed with held-out "
+                        "robots (pack-run --heldout, e.g. the shipped teacher) brings its own training and held-out robots")
     p.add_argument("--transitions", type=int, default=120_000, help="teacher transitions per dataset (all robots)")
     p.add_argument("--samples", type=int, default=600_000, help="distillation samples per student run")
     p.add_argument("--ablation-samples", type=int, default=300_000)
@@ -119,8 +120,14 @@ def run(args) -> int:
     work, docs = Path(args.work), Path(args.docs)
     students = [s.strip() for s in args.students.split(",") if s.strip()]
     machine = start_machine_record()
-    sets = pipeline.train_test_sets(Path(args.modumorph_work) / "robots", 12, 12)  # bench modumorph's robots
-    train_dir = Path(args.modumorph_work) / "robots" / "train"
+    from hyperpolicy.morphology.design import is_robot_set
+
+    if args.teacher and is_robot_set(Path(args.teacher) / "heldout"):
+        robots_root = work / "robots"  # the teacher's training robots and its held-out robots (pack-run --heldout)
+    else:
+        robots_root = Path(args.modumorph_work) / "robots"  # bench modumorph's generated robots
+    sets = pipeline.train_test_sets(robots_root, 12, 12, args.teacher)
+    train_dir = robots_root / "train"
     teacher_dir = _teacher(args, sets)
     teacher = load_run(teacher_dir)
     timings: dict[str, float] = {}

@@ -1,4 +1,4 @@
-"""``hyperpolicy robots ...``: generate, mutate, vary, inspect, check and render robot sets."""
+"""``hyperpolicy robots ...``: generate, mutate, vary, inspect, check, split and render robot sets."""
 
 from __future__ import annotations
 
@@ -51,6 +51,16 @@ def register(subparsers) -> None:
     p.add_argument("--train", required=True)
     p.add_argument("--test", required=True)
     p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("split", help="training robots drawn from a pool + held-out robots of unseen topology")
+    p.add_argument("--robots", required=True, help="the pool: robot set, folder of XMLs (e.g. UNIMAL's xml/)")
+    p.add_argument("--n-train", type=int, required=True, help="training robots, drawn at random")
+    p.add_argument("--n-test", type=int, required=True,
+                   help="held-out robots whose limb-tree shape no training robot has")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out-train", required=True, help="output robot set of the training robots (must not exist)")
+    p.add_argument("--out-test", required=True, help="output robot set of the held-out robots (must not exist)")
+    p.set_defaults(func=cmd_split)
 
     p = sub.add_parser("render", help="render a robot standing on a floor to PNG (offscreen)")
     p.add_argument("path", help="an MJCF file")
@@ -232,6 +242,31 @@ def cmd_check(args) -> int:
             raise CLIError(f"{p}: not a robot-set directory")
     counts = check_disjoint(args.train, args.test)
     print(f"ok: train ({counts['train']} robots) and test ({counts['test']} robots) are disjoint")
+    return 0
+
+
+def cmd_split(args) -> int:
+    from hyperpolicy.morphology.design import check_disjoint, split_by_topology, write_robot_set
+
+    for out in (args.out_train, args.out_test):
+        if Path(out).exists():
+            raise CLIError(f"{out}: already exists; choose a new directory")
+    pool = _load(args.robots, "--robots")
+    train, test = split_by_topology(pool, args.n_train, args.n_test, args.seed)
+    provenance = {"source": str(Path(args.robots).resolve()), "split": "split_by_topology", "seed": args.seed,
+                  "n_train": args.n_train, "n_test": args.n_test}
+    write_robot_set(args.out_train, train, seed=args.seed, provenance={**provenance, "role": "train"})
+    try:
+        write_robot_set(args.out_test, test, seed=args.seed, provenance={**provenance, "role": "test"})
+        check_disjoint(args.out_train, args.out_test)
+    except Exception:
+        import shutil
+
+        shutil.rmtree(args.out_train, ignore_errors=True)  # both sets or neither
+        shutil.rmtree(args.out_test, ignore_errors=True)
+        raise
+    print(f"{args.out_train}: {len(train)} training robots; {args.out_test}: {len(test)} held-out robots of "
+          f"unseen topology (from {len(pool)} in {args.robots}, seed {args.seed})")
     return 0
 
 

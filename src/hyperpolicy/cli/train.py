@@ -91,6 +91,8 @@ def register(sub) -> None:
     k.add_argument("--run", required=True)
     k.add_argument("--out", required=True, help="output directory (must not exist)")
     k.add_argument("--command", default=None, help="the command that trained the run, recorded in the summary")
+    k.add_argument("--heldout", default=None,
+                   help="held-out robots of unseen topology to ship with it (robot set or folder of XMLs), as heldout/")
     k.set_defaults(func=pack_cmd)
 
 
@@ -275,7 +277,7 @@ def pack_cmd(args) -> int:
 
     if Path(args.out).exists():
         raise CLIError(f"--out {args.out} already exists")
-    out = pack_run(args.run, args.out, args.command)
+    out = pack_run(args.run, args.out, args.command, heldout=args.heldout)
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     print(f"packed {args.run} into {out} ({size / 1e6:.2f} MB)")
     return 0

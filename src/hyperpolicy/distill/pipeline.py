@@ -34,6 +34,7 @@ from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.morphology.design import (
     check_disjoint,
     generate_robots,
+    is_robot_set,
     load_robot_set,
     morphology_hash,
     write_robot_set,
@@ -50,27 +51,50 @@ class PipelineError(ValueError):
 
 
 # ---------------------------------------------------------------------------------------- ROBOTS
-def generated_set(out: str | Path, n: int, seed: int, prefix: str) -> list[str]:
-    """``n`` generated robots (seed, prefix) in robot set ``out``: written once, then read back and checked."""
+def fixed_set(out: str | Path, robots: Sequence, what: str, seed: int | None = None) -> list[str]:
+    """The robot set ``out`` holding exactly ``robots`` (``what`` names them in errors): written once, then
+    read back and checked against their morphology hashes."""
     out = Path(out)
-    robots = generate_robots(n, seed=seed, prefix=prefix)
     if not out.exists():
-        write_robot_set(out, robots, seed=seed)
+        write_robot_set(out, list(robots), seed=seed)
     else:
         have = {m.name: morphology_hash(m) for m in load_robot_set(out)}
         want = {m.name: morphology_hash(m) for m in robots}
         if have != want:
-            raise PipelineError(f"{out}: holds other robots than {n} generated robots of seed {seed} (prefix "
-                                f"'{prefix}'); remove it or choose another work folder")
+            raise PipelineError(f"{out}: holds other robots than {what}; remove it or choose another work folder")
     return robot_files(out, option="")
 
 
-def train_test_sets(root: str | Path, n_train: int, n_test: int) -> dict[str, list[str]]:
-    """The generated training robots (seed 0) and held-out robots of unseen topology (seed 1), checked disjoint.
-    These are the robots of ``bench modumorph``, hence of the shipped teacher."""
+def generated_set(out: str | Path, n: int, seed: int, prefix: str) -> list[str]:
+    """``n`` generated robots (seed, prefix) in robot set ``out``: written once, then read back and checked."""
+    return fixed_set(out, generate_robots(n, seed=seed, prefix=prefix),
+                     f"{n} generated robots of seed {seed} (prefix '{prefix}')", seed=seed)
+
+
+def train_test_sets(root: str | Path, n_train: int, n_test: int, teacher: str | Path | None = None
+                    ) -> dict[str, list[str]]:
+    """The training robots and ``n_test`` held-out robots of unseen topology, as robot sets under ``root``,
+    checked disjoint.
+
+    A teacher packed with held-out robots (``pack-run --heldout``: a ``heldout/`` robot set, like the shipped
+    UNIMAL teacher) brings both: its training robots (``RUN/robots``, all ``n_train`` of them) and the first
+    ``n_test`` of its held-out robots. Otherwise: ``n_train`` generated robots (seed 0) and ``n_test`` of
+    seed 1, the robots of ``bench modumorph``."""
     root = Path(root)
-    sets = {"train": generated_set(root / "train", n_train, 0, "train"),
-            "test": generated_set(root / "test", n_test, 1, "test")}
+    heldout = Path(teacher) / "heldout" if teacher is not None else None
+    if heldout is not None and is_robot_set(heldout):
+        from hyperpolicy.morphology.design import load_robots
+
+        train, test = load_robots(Path(teacher) / "robots", ""), load_robot_set(heldout)
+        if len(train) != n_train:
+            raise PipelineError(f"{teacher}: the teacher has {len(train)} training robots, {n_train} asked for")
+        if n_test > len(test):
+            raise PipelineError(f"{heldout}: holds {len(test)} held-out robots, {n_test} asked for")
+        sets = {"train": fixed_set(root / "train", train, f"the training robots of {teacher}"),
+                "test": fixed_set(root / "test", test[:n_test], f"the first {n_test} held-out robots of {heldout}")}
+    else:
+        sets = {"train": generated_set(root / "train", n_train, 0, "train"),
+                "test": generated_set(root / "test", n_test, 1, "test")}
     check_disjoint(root / "train", root / "test")
     return sets
 
@@ -175,11 +199,12 @@ class PipelineConfig:
     work: str
     """Folder that holds every step's output (robots/, data/, student/, specialists/)."""
     teacher: str
-    """The teacher: a PPO run trained on the generated training robots (seed 0)."""
+    """The teacher: a PPO run; packed with held-out robots (``heldout/``), or trained on the generated
+    training robots (seed 0)."""
     train_robots: int = 12
-    """Generated training robots (seed 0): the teacher's."""
+    """The teacher's training robots (generated ones: seed 0)."""
     test_robots: int = 6
-    """Generated held-out robots (seed 1, topologies disjoint from the training robots)."""
+    """Held-out robots of unseen topology: the first of the teacher's ``heldout/`` set, or generated (seed 1)."""
     variants_per_robot: int = 4
     """PD robots: mutants per training robot (the originals are kept)."""
     transitions_per_robot: int = 1000
@@ -240,7 +265,7 @@ def run_pipeline(cfg: PipelineConfig, log: Log = print, stage: Callable[[str], N
 
     step("robots", f"robots: the teacher's {cfg.train_robots} training robots and {cfg.test_robots} held-out robots "
                    "of unseen topology")
-    sets = train_test_sets(work / "robots", cfg.train_robots, cfg.test_robots)
+    sets = train_test_sets(work / "robots", cfg.train_robots, cfg.test_robots, cfg.teacher)
     summary = check_teacher_robots(cfg.teacher, sets["train"])
     done("robots")
 

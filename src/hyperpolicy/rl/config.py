@@ -69,6 +69,9 @@ class PPOConfig:
     """Iterations between deterministic evaluations on the training robots (TensorBoard eval/); 0: off."""
     keep_checkpoints: int = 3
     """Checkpoints kept on disk (older ones are deleted; the last is always kept)."""
+    compile: bool = False
+    """``torch.compile`` the update's forward pass (``policy.evaluate``): about 46 s of compilation, then
+    1.4-1.6x faster updates for the cpu Transformers (docs/design.md); for long runs only."""
 
     def __post_init__(self):
         for f in ("total_steps", "num_envs", "rollout_steps", "epochs", "minibatch_size", "checkpoint_every"):

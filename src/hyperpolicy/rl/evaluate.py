@@ -19,7 +19,7 @@ import torch
 
 from hyperpolicy.envs.locomotion.env import load_robot
 from hyperpolicy.envs.normalizer import RunningNormalizer
-from hyperpolicy.morphology.design.robotset import morphology_hash
+from hyperpolicy.morphology.design.robotset import morphology_hash, write_robot_set
 from hyperpolicy.morphology.features import ContextBounds
 from hyperpolicy.policies import POLICIES, build_policy
 from hyperpolicy.rl.config import TrainConfig
@@ -86,12 +86,16 @@ def evaluate_policy(run: Run, robots: list, episodes: int = 1, deterministic: bo
     return {**res, "deterministic": deterministic, "iteration": run.step}
 
 
-def pack_run(run: str | Path, out: str | Path, command: str | None = None) -> Path:
+def pack_run(run: str | Path, out: str | Path, command: str | None = None, heldout: str | Path | None = None) -> Path:
     """A weights-only copy of a trained run, small enough to ship: ``config.json``, ``context_bounds.json``,
     the last checkpoint without optimizer state (``load_run`` works on it; ``--resume`` continues it with a
     fresh optimizer), ``training_summary.json`` (iterations, steps, first/last training return, the
     producing command, the training robots' morphology hashes) and copies of the training robots in
     ``robots/``, which ``config.json`` names relative to the run. Written atomically.
+
+    ``heldout`` (robots: a set, a folder of XMLs or a file) is copied as the robot set ``heldout/``, the
+    teacher's held-out robots (``quickstart`` and ``bench hyperdistill`` evaluate on them); they must share no
+    robot (name or morphology hash) and no limb-tree shape (:func:`topology_key`) with the training robots.
 
     The packed run is finished at the packed checkpoint: an unfinished source (a run still training) gets its
     budget ``ppo.total_steps`` set to the steps done and its checkpoint marked done, so that it is reused as a
@@ -114,6 +118,21 @@ def pack_run(run: str | Path, out: str | Path, command: str | None = None) -> Pa
                "robots": {Path(f).stem: morphology_hash(load_robot(f)) for f in loaded.config.robots}}
     state = dict(ckpt["state"])
     summary["source_total_steps"] = loaded.config.ppo.total_steps
+    held = []
+    if heldout is not None:
+        from hyperpolicy.morphology.design import load_robots, topology_key
+
+        held = load_robots(heldout, "--heldout")
+        train_keys = {topology_key(load_robot(f)): Path(f).stem for f in loaded.config.robots}
+        same = [f"{m.name} = {train_keys[topology_key(m)]}" for m in held if topology_key(m) in train_keys]
+        if same:
+            raise CheckpointError(f"--heldout {heldout}: {len(same)} robot(s) share a limb-tree shape with a training "
+                                  f"robot ({'; '.join(same[:3])}); held-out robots must be of unseen topology")
+        summary["heldout"] = {m.name: morphology_hash(m) for m in held}
+        both = sorted(set(summary["heldout"]) & set(summary["robots"])) + sorted(
+            n for n, h in summary["heldout"].items() if h in set(summary["robots"].values()))
+        if both:
+            raise CheckpointError(f"--heldout {heldout}: {both[:3]} are training robots too")
     with atomic_dir(out) as tmp:
         dst = RunDir(tmp)
         raw = src.read_config()
@@ -126,4 +145,6 @@ def pack_run(run: str | Path, out: str | Path, command: str | None = None) -> Pa
         save_checkpoint(tmp, ckpt["path"].name, loaded.policy, None, ckpt["extra"], state, keep=1)
         atomic_write_json(tmp / "training_summary.json", summary)
         shutil.copyfile(src.metrics_path, dst.metrics_path)
+        if held:
+            write_robot_set(tmp / "heldout", held, provenance={"source": str(heldout), "role": "held-out robots"})
     return out

@@ -198,6 +198,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
     # threads: acting on N envs is small ops, run on one thread so that the env workers keep the other cores;
     # the update uses the torch thread count the caller set (docs/design.md, "Threads and workers")
     update_threads = torch.get_num_threads()
+    # the update's forward pass, compiled on request (the module itself stays eager: its state_dict, acting)
+    evaluate = torch.compile(policy.evaluate) if p.compile else policy.evaluate
     end_it = n_iters if max_iterations is None else min(n_iters, start_it + max_iterations)
     t_train = time.perf_counter()
 
@@ -259,7 +261,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
                     "values": stack["values"].flatten(0, 1), "returns": returns.flatten(),
                     "adv": normalize_advantages(adv, mean_std=global_mean_std(adv) if world > 1 else None)}
             stats, stopped, n_updates = ppo_update(policy, optimizer, flat_obs, flat, p, torch_gen, it,
-                                                   rd.checkpoints_dir)
+                                                   rd.checkpoints_dir, evaluate)
             # ------------------------------------------------------------------------------ LOG
             for robot, ret, length in episodes:
                 recent_returns.append(ret)
@@ -326,13 +328,15 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable
 
 def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, flat_obs: dict[str, torch.Tensor],
                flat: dict[str, torch.Tensor], p: PPOConfig, generator: torch.Generator, it: int,
-               checkpoints_dir: Path) -> tuple[dict[str, list[float]], bool, int]:
+               checkpoints_dir: Path, evaluate: Callable | None = None) -> tuple[dict[str, list[float]], bool, int]:
     """``p.epochs`` passes of clipped PPO over this rank's batch in minibatches of ``p.minibatch_size``, with
     KL early stopping. ``flat_obs``/``flat``: (T*N, ...) observations and actions, logp, values, adv
     (normalised), returns. Under torchrun every rank runs it on its own batch: the gradients are averaged
     before clipping, and KL stopping and the divergence check use the ranks' means, so every rank takes the
     same steps: those of one process whose minibatches are the union of the ranks' minibatches.
+    ``evaluate``: ``policy.evaluate`` or a compiled version of it (``PPOConfig.compile``).
     Returns (per-minibatch pg, vf, kl, clipfrac, entropy: the ranks' means; KL-stopped; updates applied)."""
+    evaluate = evaluate or policy.evaluate
     policy.train()
     stats: dict[str, list[float]] = {"pg": [], "vf": [], "kl": [], "clipfrac": [], "entropy": []}
     n = len(flat["adv"])
@@ -341,7 +345,7 @@ def ppo_update(policy: ActorCritic, optimizer: torch.optim.Optimizer, flat_obs: 
         for start in range(0, n, p.minibatch_size):
             mb = perm[start:start + p.minibatch_size]
             mb_obs = {k: v[mb] for k, v in flat_obs.items()}
-            logp, entropy, v = policy.evaluate(mb_obs, flat["actions"][mb])
+            logp, entropy, v = evaluate(mb_obs, flat["actions"][mb])
             pg, clipfrac = policy_loss(logp, flat["logp"][mb], flat["adv"][mb], p.clip)
             vf = value_loss(v, flat["values"][mb], flat["returns"][mb], p.value_clip)
             ent = entropy.mean()

@@ -72,6 +72,40 @@ def morphology_hash(morph: Morphology) -> str:
     return sha256_bytes(json.dumps(morphology_key(morph), sort_keys=True).encode())
 
 
+def topology_key(morph: Morphology) -> str:
+    """The limb tree's shape as a canonical string (AHU encoding: each limb is ``(`` + its children's
+    sorted keys + ``)``): equal for robots whose trees are isomorphic, whatever their geometry, joints,
+    names or child order. "Unseen topology" in the thesis' zero-shot tests means a key the training set
+    does not have."""
+
+    def key(i: int) -> str:
+        return "(" + "".join(sorted(key(c) for c in morph.children(i))) + ")"
+
+    return key(0)
+
+
+def split_by_topology(morphs: list[Morphology], n_train: int, n_test: int, seed: int = 0
+                      ) -> tuple[list[Morphology], list[Morphology]]:
+    """``n_train`` robots drawn at random (``seed``) from ``morphs``, then the first ``n_test`` of the rest, in
+    the same random order, whose :func:`topology_key` no training robot has. Raises :class:`RobotSetError`
+    when the pool has too few robots of unseen topology."""
+    import random
+
+    if n_train < 1 or n_test < 0:
+        raise RobotSetError(f"split: need n_train >= 1 and n_test >= 0, got {n_train} and {n_test}")
+    if n_train > len(morphs):
+        raise RobotSetError(f"split: {n_train} training robots asked for, the pool holds {len(morphs)}")
+    order = sorted(morphs, key=lambda m: m.name)
+    random.Random(seed).shuffle(order)
+    train = order[:n_train]
+    seen = {topology_key(m) for m in train}
+    unseen = [m for m in order[n_train:] if topology_key(m) not in seen]
+    if len(unseen) < n_test:
+        raise RobotSetError(f"split: {n_test} held-out robots of unseen topology asked for, the pool has "
+                            f"{len(unseen)} beside these {n_train} training robots")
+    return train, unseen[:n_test]
+
+
 def _metadata(morph: Morphology) -> dict[str, Any]:
     meta = {k: morph.metadata[k] for k in METADATA_KEYS if k in morph.metadata}
     meta.setdefault("symmetric_limbs", [])
@@ -255,4 +289,4 @@ def check_disjoint(train_dir: str | os.PathLike, test_dir: str | os.PathLike) ->
 
 
 __all__ = ["RobotSetError", "check_disjoint", "load_robot", "load_robot_set", "morphology_hash",
-           "read_manifest", "robot_set_hashes", "write_robot_set"]
+           "read_manifest", "robot_set_hashes", "split_by_topology", "topology_key", "write_robot_set"]
