@@ -1,7 +1,8 @@
-"""The universal teacher against issue 10's targets: deterministic returns on its 12 generated training robots and
-on 6 held-out robots of unseen topology, each against the no-torque robot, plus its learning curve.
+"""The universal teacher against issue 10's targets: deterministic returns on its 12 training robots and on its
+held-out robots of unseen topology (the teacher's ``heldout/`` set, else 6 generated ones), each against the
+no-torque robot, per robot and on average, plus its learning curve.
 
-    python scripts/measurements/teacher_report.py --run src/hyperpolicy/assets/teacher_flat_metamorph_star \
+    python scripts/measurements/teacher_report.py --run src/hyperpolicy/assets/teacher_flat \
         --work runs/teacher_report --docs docs/results     # writes teacher.{json,md} and teacher_curve.png
 
 Targets (issue 10, section 4): training robots >= 50x the zero-action return and >= 500; held-out >= 10x.
@@ -32,10 +33,11 @@ def main() -> None:
     ap.add_argument("--work", default="runs/teacher_report")
     ap.add_argument("--docs", default=str(ROOT / "docs/results"))
     ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--test-robots", type=int, default=12, help="held-out robots to evaluate (default: %(default)s)")
     args = ap.parse_args()
     machine = start_machine_record()
     run = load_run(args.run)
-    sets = train_test_sets(args.work, 12, 6)
+    sets = train_test_sets(args.work, 12, args.test_robots, args.run)
     check_teacher_robots(args.run, sets["train"])
     rows = {}
     for name, files in sets.items():
@@ -50,7 +52,9 @@ def main() -> None:
     summary_path = Path(args.run) / "training_summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     cmd = "python scripts/measurements/teacher_report.py " + " ".join(sys.argv[1:])
-    plot_curves({"MetaMorph* (cpu), 12 generated robots": [Path(args.run)]}, docs / "teacher_curve.png")
+    family = {"metamorph_star": "MetaMorph*", "modumorph": "ModuMorph"}.get(run.config.policy, run.config.policy)
+    plot_curves({f"{family} ({run.config.preset}), 12 training robots": [Path(args.run)]},
+                docs / "teacher_curve.png")
     (docs / "teacher.json").write_text(json.dumps({"command": cmd, "machine": machine, "training": summary,
                                                    "iteration": run.step, "results": rows}, indent=1))
     targets = {"train": (50, 500), "test": (10, None)}
@@ -70,17 +74,25 @@ def main() -> None:
             met = ("yes" if abs_ok else "no") if want_abs else "n/a (ratio undefined)"
         else:
             met = "yes" if r["ratio"] >= want_ratio and abs_ok else "no"
-        label = {"train": "12 training robots", "test": "6 held-out robots (unseen topology)"}[name]
+        label = {"train": f"{len(sets['train'])} training robots",
+                 "test": f"{len(sets['test'])} held-out robots (unseen topology)"}[name]
         ratio = "undefined" if r["ratio"] is None else f"{r['ratio']:.2f}"
         lines.append(f"| {label} | {ret:.1f} | {r['zero_action']['mean_return']:.1f} | "
                      f"{ratio} | >= {want_ratio} | {'>= ' + str(want_abs) if want_abs else '-'} | {met} |")
     lengths = ", ".join(f"{name} {r['teacher']['mean_length']:.0f} / {r['zero_action']['mean_length']:.0f}"
                         for name, r in rows.items())
     lines += ["", f"Mean episode length (teacher / zero action): {lengths}.",
-              f"A ratio is given only where the zero-action return exceeds {MIN_ZERO_RETURN:g}: the generated robots "
-              "stand under zero torque (the generator's standing check), so the no-torque robot returns about 0, of "
-              "either sign, and a ratio to it means nothing; there only the absolute target (500 = 0.5 m/s) is judged.",
-              "",
+              f"A ratio is given only where the zero-action return exceeds {MIN_ZERO_RETURN:g}: robots that stand "
+              "under zero torque (the generator's standing check) return about 0, of either sign, and a ratio to it "
+              "means nothing; there only the absolute target (500 = 0.5 m/s) is judged.", "",
+              "Per robot (teacher return ± std over episodes / zero action):", "",
+              "| set | robot | teacher | zero action | teacher episode length |", "| --- | --- | ---: | ---: | ---: |"]
+    for name, r in rows.items():
+        for robot, t in r["teacher"]["per_robot"].items():
+            z = r["zero_action"]["per_robot"][robot]
+            lines.append(f"| {name} | `{robot}` | {t['return']:.1f} ± {t['return_std']:.1f} | {z['return']:.1f} | "
+                         f"{t['length']:.0f} |")
+    lines += ["",
               "![learning curve](teacher_curve.png)", "",
               "A rollout GIF is made separately with `hyperpolicy render-rollout` (docs/results/teacher_rollout.gif; "
               "its command and return are noted under this table when it is regenerated).", ""]

@@ -18,7 +18,7 @@ from hyperpolicy.runs import RunDir
 
 from .conftest import TINY_HD
 
-TEACHER = Path(pipeline.__file__).resolve().parent.parent / "assets" / "teacher_flat_metamorph_star"
+TEACHER = Path(pipeline.__file__).resolve().parent.parent / "assets" / "teacher_flat"
 
 
 def test_distil_reuses_resumes_and_refuses_other_settings(data_dir, tmp_path):
@@ -85,9 +85,21 @@ def test_a_teacher_with_held_out_robots_brings_both_sets(robot_files, tmp_path):
         pipeline.train_test_sets(tmp_path / "w3", 12, 1, teacher)
 
 
-def test_check_teacher_robots_catches_a_changed_generator(tmp_path):
-    files = pipeline.generated_set(tmp_path / "r", 12, seed=0, prefix="train")
-    assert pipeline.check_teacher_robots(TEACHER, files)["policy"] == "metamorph_star"
+def test_pool_sets_split_a_pool_once_and_check_it_after(robot_set, tmp_path):
+    from hyperpolicy.morphology.design import load_robot_set, topology_key
+
+    sets = pipeline.pool_sets(tmp_path / "w", robot_set, 2, 1)
+    train, test = load_robot_set(tmp_path / "w" / "train"), load_robot_set(tmp_path / "w" / "test")
+    assert [Path(f).stem for f in sets["train"]] == [m.name for m in train] and len(test) == 1
+    assert topology_key(test[0]) not in {topology_key(m) for m in train}
+    assert pipeline.pool_sets(tmp_path / "w", robot_set, 2, 1) == sets  # reused
+    with pytest.raises(pipeline.PipelineError, match="holds other robots than the training robots of the split"):
+        pipeline.pool_sets(tmp_path / "w", robot_set, 3, 1)
+
+
+def test_check_teacher_robots_catches_other_robots(tmp_path):
+    sets = pipeline.train_test_sets(tmp_path / "r", 12, 6, TEACHER)  # the shipped teacher brings its robots
+    assert pipeline.check_teacher_robots(TEACHER, sets["train"])["policy"] == "modumorph"
     others = pipeline.generated_set(tmp_path / "o", 12, seed=3, prefix="train")
     with pytest.raises(pipeline.PipelineError, match="differ from the ones the teacher was trained on"):
         pipeline.check_teacher_robots(TEACHER, others)
@@ -100,13 +112,14 @@ def test_quickstart_tiny_reports_what_it_ran_and_resumes(tmp_path, capsys):
     assert main(args) == 0
     res = json.loads((out / "results.json").read_text())
     specialists = sorted(p.stem for p in (out / "specialists").glob("*.npz"))
-    assert specialists == ["test-1-0000", "test-1-0001"]
+    held_out = sorted(json.loads((TEACHER / "training_summary.json").read_text())["heldout"])
+    assert specialists == held_out[:2]  # the first two of the teacher's held-out robots
     for who in ("teacher", "specialist", "zero_action"):
         assert all(np.isfinite(res["returns"][who][k]) for k in ("train", "test"))
     # the report's reading is computed from these numbers, and the machine is read from the machine
     report = (out / "report.md").read_text()
     t, z = res["returns"]["teacher"]["train"], res["returns"]["zero_action"]["train"]
-    tail = f"({t / z:.2f}x)" if z > 1.0 else "(it stands still, so no ratio)"
+    tail = f"({t / z:.2f}x)" if z > 1.0 else "(about 0 or below, so no ratio)"
     assert f"the teacher returns {t:.1f} and a robot applying no torque {z:.1f} {tail}" in report
     assert res["machine"]["logical_cores"] >= 1 and "loadavg_end" in res["machine"]
     assert res["specialist_cost"]["flops"] < res["teacher_cost"]["flops_counter"]
@@ -137,7 +150,7 @@ def test_bench_hyperdistill_tiny(tmp_path):
         teacher["eager_us"] / hd["eager_us"])
     t, z = p["teacher"]["train"], p["zero_action"]["train"]
     expected = (f"The teacher returns {t / z:.2f}x the zero-action return on the training robots" if z > 1.0 else
-                f"The teacher returns {t:.1f} against {z:.1f} for robots applying no torque (they stand still) on "
+                f"The teacher returns {t:.1f} against {z:.1f} for robots applying no torque (about 0 or below: no ratio) on "
                 "the training robots")
     assert expected in md
     assert re.search(r"Machine: .*logical cores", md)

@@ -21,7 +21,7 @@ from hyperpolicy.runs import RunDir
 from hyperpolicy.runs.checkpoint import load_checkpoint
 
 BATCH = 2 * 16
-TEACHER = Path(__file__).resolve().parents[2] / "src" / "hyperpolicy" / "assets" / "teacher_flat_metamorph_star"
+TEACHER = Path(__file__).resolve().parents[2] / "src" / "hyperpolicy" / "assets" / "teacher_flat"
 
 
 def quiet(_line: str) -> None:

@@ -390,7 +390,7 @@ def zero_action_reading(teacher: dict, zero: dict) -> str:
     for k, where in (("train", "on the training robots"), ("test", "on the held-out robots")):
         t, z = teacher[k], zero[k]
         parts.append(f"{t / z:.2f}x the zero-action return {where}" if z > MIN_ZERO_RETURN else
-                     f"{t:.1f} against {z:.1f} for robots applying no torque (they stand still) {where}")
+                     f"{t:.1f} against {z:.1f} for robots applying no torque (about 0 or below: no ratio) {where}")
     return "The teacher returns " + " and ".join(parts)
 
 

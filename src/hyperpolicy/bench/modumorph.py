@@ -1,7 +1,8 @@
 """``hyperpolicy bench modumorph``: MetaMorph* vs ModuMorph (+ SR-fair MLP) on flat terrain.
 
 One command, one machine, side by side: generate a training set and a held-out set of different
-topology (another seed, checked disjoint), kinematics/dynamics variants of the training robots;
+topology (another seed, checked disjoint), or draw both from a pool such as the UNIMAL release (``--robots``,
+held-out robots of unseen limb-tree shape), kinematics/dynamics variants of the training robots;
 train every method for the same number of steps and seeds; evaluate deterministically on the
 training robots, held-out robots and variants; write JSON + markdown + learning-curve PNG.
 
@@ -43,17 +44,23 @@ def register(sub) -> None:
     p.add_argument("--steps", type=int, default=147_456, help="env steps per multi-robot run")
     p.add_argument("--train-robots", type=int, default=12)
     p.add_argument("--test-robots", type=int, default=12)
+    p.add_argument("--robots", default=None,
+                   help="draw the training robots from this pool (e.g. ../shared/unimal/train) and hold out robots of "
+                        "unseen limb-tree shape (robots split, seed 0) instead of generating both")
     p.add_argument("--sr-robots", type=int, default=3, help="robots that get an SR-fair single-robot MLP")
     p.add_argument("--episode-length", type=int, default=1000)
     p.add_argument("--epochs", type=int, default=4)
     p.set_defaults(func=run)
 
 
-def _robot_sets(work: Path, n_train: int, n_test: int) -> dict[str, list[str]]:
-    from hyperpolicy.distill.pipeline import train_test_sets
+def _robot_sets(work: Path, n_train: int, n_test: int, pool: str | None = None) -> dict[str, list[str]]:
+    from hyperpolicy.distill.pipeline import pool_sets, train_test_sets
     from hyperpolicy.morphology.design import load_robot_set, make_variants, write_robot_set
 
-    sets = train_test_sets(work / "robots", n_train, n_test)
+    if pool is not None:
+        sets = pool_sets(work / "robots", pool, n_train, n_test)
+    else:
+        sets = train_test_sets(work / "robots", n_train, n_test)
     train = load_robot_set(work / "robots" / "train")
     for param in VARIANT_PARAMS:
         d = work / "robots" / f"variants_{param}"
@@ -99,7 +106,7 @@ def run(args) -> int:
     machine = start_machine_record()
     work, docs = Path(args.work), Path(args.docs)
     methods = parse_choices(args.methods, sorted(METHODS), "--methods")
-    sets = _robot_sets(work, args.train_robots, args.test_robots)
+    sets = _robot_sets(work, args.train_robots, args.test_robots, args.robots)
     eval_sets = ["train", "test", *[f"variants_{p}" for p in VARIANT_PARAMS]]
     results: dict = {"methods": {}, "sr_mlp": {}}
     timings = {}
@@ -146,7 +153,7 @@ def run(args) -> int:
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": end_machine_record(machine),
         "settings": {"task": "flat", "preset": args.preset, "steps_per_run": args.steps, "seeds": args.seeds,
-                     "train_robots": len(sets["train"]), "test_robots": len(sets["test"]),
+                     "train_robots": len(sets["train"]), "test_robots": len(sets["test"]), "robot_pool": args.robots,
                      "variants": {p: len(sets[f"variants_{p}"]) for p in VARIANT_PARAMS},
                      "episode_length": args.episode_length, "ppo_epochs": args.epochs, "target_kl": 0.05,
                      "sr_fair_steps_per_robot": sr_steps},
@@ -171,8 +178,12 @@ def _markdown(p: dict, methods: list[str]) -> str:
         "# ModuMorph vs MetaMorph* (flat terrain)", "",
         f"Produced by `{p['command']}` on {p['date']}; total {p['total_minutes']:.0f} min.", "",
         f"Machine: {machine_markdown(p['machine'])}.", "",
-        f"{s['train_robots']} generated training robots (seed 0), {s['test_robots']} held-out robots of different "
-        f"topology (seed 1, checked disjoint), {s['variants']['joint_range']} joint-range (kinematics) and "
+        (f"{s['train_robots']} training robots drawn from `{s['robot_pool']}` and {s['test_robots']} held-out robots "
+         "of a limb-tree shape none of them has (`robots split`, seed 0, checked disjoint), "
+         if s.get("robot_pool") else
+         f"{s['train_robots']} generated training robots (seed 0), {s['test_robots']} held-out robots of different "
+         "topology (seed 1, checked disjoint), ") +
+        f"{s['variants']['joint_range']} joint-range (kinematics) and "
         f"{s['variants']['gear']} gear (dynamics) variants of the training robots. {s['steps_per_run']:,} env steps "
         f"per run, {s['seeds']} seeds, preset `{s['preset']}`, PPO {s['ppo_epochs']} epochs, KL stop "
         f"{s['target_kl']}, episodes of {s['episode_length']} steps. Returns: one deterministic episode per robot, "

@@ -1,9 +1,10 @@
 """``hyperpolicy quickstart``: the HyperDistill story end to end, on embedded defaults (~2 min on 2 cores).
 
-1. generate the teacher's 12 training robots (seed 0, checked against the teacher's record) and held-out
-   robots of unseen topology (seed 1, checked disjoint)
-2. load the shipped teacher (``hyperpolicy/assets/teacher_flat_metamorph_star``: a MetaMorph* trained by
-   ``hyperpolicy train``, packed with ``hyperpolicy pack-run``; the command is in its training summary)
+1. the teacher's 12 training robots (checked against the teacher's record) and held-out robots of unseen
+   topology (checked disjoint): the shipped teacher brings both (12 UNIMAL robots and the first 6 of its 12
+   held-out UNIMAL robots, ``hyperpolicy robots split``); a teacher without ``heldout/`` gets generated ones
+2. load the shipped teacher (``hyperpolicy/assets/teacher_flat``: a ModuMorph trained by ``hyperpolicy
+   train``, packed with ``hyperpolicy pack-run --heldout``; the command is in its training summary)
 3. make PD robots (training robots + mutants) and collect teacher data
 4. distil a HyperDistill student
 5. export one specialist per held-out robot (``.npz``; the hypernetwork runs once per robot)
@@ -20,7 +21,7 @@ import numpy as np
 
 DEFAULTS = {"test_robots": 6, "variants_per_robot": 4, "transitions_per_robot": 1000, "epochs": 10,
             "batch_size": 2048, "seed": 0, "eval_episodes": 3}
-TEACHER = Path(__file__).resolve().parent.parent / "assets" / "teacher_flat_metamorph_star"
+TEACHER = Path(__file__).resolve().parent.parent / "assets" / "teacher_flat"
 
 
 def register(sub) -> None:
@@ -136,11 +137,12 @@ def run(args) -> int:
 def _reading(res: dict) -> str:
     """What the returns say, computed from them: teacher and specialist against the no-torque reference."""
     z, t, s = res["zero_action"]["train"], res["teacher"]["train"], res["specialist"]["train"]
-    # generated robots stand under zero torque, so z is about 0 (either sign): a ratio only where it means something
+    # robots that stand under zero torque (generated ones) return about 0, of either sign: a ratio only where it
+    # means something
     parts = [f"On the training robots the teacher returns {t:.1f} and a robot applying no torque {z:.1f} "
              f"({t / z:.2f}x)" if z > 1.0 else
              f"On the training robots the teacher returns {t:.1f} and a robot applying no torque {z:.1f} "
-             "(it stands still, so no ratio)"]
+             "(about 0 or below, so no ratio)"]
     parts.append(f"the specialist returns {s:.1f} ({s / t:.0%} of the teacher)" if t > 0 else
                  f"the specialist returns {s:.1f}")
     return "; ".join(parts) + ". docs/results/hyperdistill.md also measures imitation (KL to the teacher)."

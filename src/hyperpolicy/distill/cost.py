@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -66,8 +67,13 @@ def onnx_latency(module: torch.nn.Module, inputs: tuple[torch.Tensor, ...],
     with tempfile.TemporaryDirectory() as d:
         path = str(Path(d) / "m.onnx")
         try:
-            torch.onnx.export(module, inputs, path, input_names=names, output_names=["action"], dynamo=False,
-                              opset_version=17)
+            # the graph is traced for this one batch-1 input, the one timed: the tracer's warnings about
+            # shape-dependent branches (robot grouping, packing) and the legacy exporter's notice say nothing here
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                torch.onnx.export(module, inputs, path, input_names=names, output_names=["action"], dynamo=False,
+                                  opset_version=17)
         except Exception as e:  # exporter limitations (e.g. torch.unique) are reported, not hidden
             return None, f"export failed: {type(e).__name__}: {str(e).splitlines()[0][:120]}"
         opts = ort.SessionOptions()

@@ -99,6 +99,21 @@ def train_test_sets(root: str | Path, n_train: int, n_test: int, teacher: str | 
     return sets
 
 
+def pool_sets(root: str | Path, pool: str | Path, n_train: int, n_test: int, seed: int = 0) -> dict[str, list[str]]:
+    """``n_train`` robots drawn from the robots ``pool`` names (e.g. the UNIMAL release's ``xml/``) and ``n_test``
+    held-out robots of a limb-tree shape no training robot has (:func:`split_by_topology`), as robot sets under
+    ``root``: written once, then checked."""
+    from hyperpolicy.morphology.design import load_robots, split_by_topology
+
+    root = Path(root)
+    train, test = split_by_topology(load_robots(pool, "--robots"), n_train, n_test, seed)
+    what = f"of the split of {pool} (seed {seed}, {n_train} training, {n_test} held-out)"
+    sets = {"train": fixed_set(root / "train", train, f"the training robots {what}", seed),
+            "test": fixed_set(root / "test", test, f"the held-out robots {what}", seed)}
+    check_disjoint(root / "train", root / "test")
+    return sets
+
+
 def check_teacher_robots(teacher_dir: str | Path, robots: Sequence[str]) -> dict | None:
     """The teacher's ``training_summary.json`` (None if it has none), after checking that ``robots`` are the
     robots it was trained on (morphology hashes); a mismatch raises :class:`PipelineError`."""
