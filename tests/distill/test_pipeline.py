@@ -150,8 +150,8 @@ def test_bench_hyperdistill_tiny(tmp_path):
         teacher["eager_us"] / hd["eager_us"])
     t, z = p["teacher"]["train"], p["zero_action"]["train"]
     expected = (f"The teacher returns {t / z:.2f}x the zero-action return on the training robots" if z > 1.0 else
-                f"The teacher returns {t:.1f} against {z:.1f} for robots applying no torque (about 0 or below: no ratio) on "
-                "the training robots")
+                f"The teacher returns {t:.1f} against {z:.1f} for robots applying no torque (about 0 or below: no "
+                "ratio) on the training robots")
     assert expected in md
     assert re.search(r"Machine: .*logical cores", md)
     for png in ("hyperdistill_returns.png", "hyperdistill_cost.png"):

@@ -37,8 +37,9 @@ def register(sub) -> None:
     p.add_argument("--docs", default="docs/results")
     p.add_argument("--modumorph-work", default="runs/bench_modumorph",
                    help="bench modumorph work dir: its robots and teacher runs are reused (trained if missing)")
-    p.add_argument("--teacher", default=None, help="teacher run (default: <modumorph-work>/runs/metamorph_star_s0); one packed with held-out "
-                        "robots (pack-run --heldout, e.g. the shipped teacher) brings its own training and held-out robots")
+    p.add_argument("--teacher", default=None,
+                   help="teacher run (default: <modumorph-work>/runs/metamorph_star_s0); one packed with held-out "
+                        "robots (pack-run --heldout, e.g. the shipped teacher) brings its training and held-out robots")
     p.add_argument("--transitions", type=int, default=120_000, help="teacher transitions per dataset (all robots)")
     p.add_argument("--samples", type=int, default=600_000, help="distillation samples per student run")
     p.add_argument("--ablation-samples", type=int, default=300_000)
