@@ -258,8 +258,12 @@ def test_pack_run_of_an_unfinished_run_is_a_finished_teacher(robot, tmp_path):
     cfg = tiny([robot], iterations=2)
     run = train(cfg, tmp_path / "run", log=quiet, max_iterations=1)
     assert not RunDir(run).is_complete()
+    rows = RunDir(run).read_metrics()
+    with open(RunDir(run).metrics_path, "a") as f:  # a run still training has logged past its newest checkpoint
+        f.write(json.dumps({**rows[-1], "iteration": 2}) + "\n")
     packed = pack_run(run, tmp_path / "packed")
     assert RunDir(packed).is_complete()
+    assert RunDir(packed).read_metrics() == rows  # the log up to the packed checkpoint
     saved, _ = load_train_config(packed)
     assert saved.ppo.total_steps == cfg.ppo.batch_size == RunDir(packed).last_state()["global_step"]
     assert json.loads((packed / "training_summary.json").read_text())["source_total_steps"] == cfg.ppo.total_steps

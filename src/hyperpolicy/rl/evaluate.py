@@ -9,6 +9,7 @@ and mean return and episode length.
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -26,7 +27,7 @@ from hyperpolicy.rl.config import TrainConfig
 from hyperpolicy.runs import CheckpointError, Run, RunDir, load_checkpoint, load_model_weights, run_episodes
 from hyperpolicy.runs.checkpoint import save_checkpoint
 from hyperpolicy.utils.config import config_from_dict
-from hyperpolicy.utils.io import atomic_dir, atomic_write_json
+from hyperpolicy.utils.io import atomic_dir, atomic_write_json, atomic_write_text
 
 KIND = "ppo"
 
@@ -110,6 +111,7 @@ def pack_run(run: str | Path, out: str | Path, command: str | None = None, heldo
     if missing:
         raise CheckpointError(f"{src.config_path}: training robot {missing[0]} not found ({len(missing)} missing); "
                               f"the packed run copies its robots")
+    rows = [r for r in rows if r["iteration"] <= ckpt["state"]["iteration"]] or rows  # a run still training logs on
     summary = {"source_run": str(src.path), "command": command, "policy": loaded.config.policy,
                "task": loaded.config.task, "iterations": rows[-1]["iteration"], "global_steps": rows[-1]["global_step"],
                "first_mean_return": rows[0].get("mean_return"), "last_mean_return": rows[-1].get("mean_return"),
@@ -144,7 +146,7 @@ def pack_run(run: str | Path, out: str | Path, command: str | None = None, heldo
         shutil.copyfile(src.context_bounds_path, dst.context_bounds_path)
         save_checkpoint(tmp, ckpt["path"].name, loaded.policy, None, ckpt["extra"], state, keep=1)
         atomic_write_json(tmp / "training_summary.json", summary)
-        shutil.copyfile(src.metrics_path, dst.metrics_path)
+        atomic_write_text(dst.metrics_path, "".join(json.dumps(r) + "\n" for r in rows))
         if held:
             write_robot_set(tmp / "heldout", held, provenance={"source": str(heldout), "role": "held-out robots"})
     return out
