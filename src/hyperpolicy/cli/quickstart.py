@@ -1,4 +1,4 @@
-"""``hyperpolicy quickstart``: the HyperDistill story end to end, on embedded defaults (~2 min on 2 cores).
+"""``hyperpolicy quickstart``: the HyperDistill story end to end, on embedded defaults (~3 min on 2 cores).
 
 1. the teacher's 12 training robots (checked against the teacher's record) and held-out robots of unseen
    topology (checked disjoint): the shipped teacher brings both (12 UNIMAL robots and the first 6 of its 12
@@ -25,7 +25,7 @@ TEACHER = Path(__file__).resolve().parent.parent / "assets" / "teacher_flat"
 
 
 def register(sub) -> None:
-    p = sub.add_parser("quickstart", help="end-to-end demo: teacher -> data -> HyperDistill -> specialists (~2 min)")
+    p = sub.add_parser("quickstart", help="end-to-end demo: teacher -> data -> HyperDistill -> specialists (~3 min)")
     p.add_argument("--out", default="quickstart_out", help="output folder (default: %(default)s)")
     p.add_argument("--teacher", default=str(TEACHER), help="teacher run (default: the shipped one)")
     p.add_argument("--test-robots", type=int, default=DEFAULTS["test_robots"])
