@@ -106,6 +106,7 @@ def _rows(out):
     return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in RunDir(out).read_metrics()]
 
 
+@pytest.mark.usefixtures("one_torch_thread")  # with 2 threads + crop augmentation it is 8e-6 off (docs/design.md)
 def test_resume_is_bit_identical(data, tiny_text_dir, tmp_path):
     # augmentation and paraphrase sampling on: their random draws must continue exactly after a resume;
     # logging every 3 steps and stopping at 4 leaves a half-filled logging window in the checkpoint

@@ -53,6 +53,15 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+FAMILY = {"metamorph_star": "MetaMorph*", "metamorph": "MetaMorph", "modumorph": "ModuMorph"}
+
+
+def _teacher_command(run: Path) -> str | None:
+    """The command recorded in a packed teacher's training summary (None for a run trained here)."""
+    path = Path(run) / "training_summary.json"
+    return json.loads(path.read_text()).get("command") if path.exists() else None
+
+
 def _teacher(args, sets) -> Path:
     from hyperpolicy.bench.modumorph import train_method
     from hyperpolicy.runs import RunDir
@@ -63,15 +72,19 @@ def _teacher(args, sets) -> Path:
     return run
 
 
-def _sr_teachers(args, sets, n: int = 3) -> list[tuple[str, Path]]:
+def _sr_teachers(args, sets, teacher_steps: int, n: int = 3) -> list[tuple[str, Path]]:
+    """SR-fair single-robot MLP teachers for the first ``n`` training robots: each trained with the universal
+    teacher's per-robot budget (its steps / its robots, at least bench modumorph's 12,288)."""
     from hyperpolicy.bench.modumorph import train_method
     from hyperpolicy.runs import RunDir
 
+    steps = max(12_288, teacher_steps // len(sets["train"]))
     out = []
     for robot in sets["train"][:n]:
-        run = Path(args.modumorph_work) / "runs" / f"sr_mlp_{Path(robot).stem}_s0"
+        suffix = "" if steps == 12_288 else f"_{steps}"  # bench modumorph's SR-fair runs keep their names
+        run = Path(args.modumorph_work) / "runs" / f"sr_mlp_{Path(robot).stem}_s0{suffix}"
         if not RunDir(run).is_complete():
-            train_method("mlp", {}, [robot], 0, 12_288, MODUMORPH_SETTINGS, run)
+            train_method("mlp", {}, [robot], 0, steps, MODUMORPH_SETTINGS, run)
         out.append((robot, run))
     return out
 
@@ -216,7 +229,7 @@ def run(args) -> int:
             print(f"[bench] ablation {name}: {ablations[name]}")
         # teacher choice: single-robot MLP teachers vs the universal teacher, on the same robots
         t0 = time.perf_counter()
-        sr = _sr_teachers(args, sets)
+        sr = _sr_teachers(args, sets, int(RunDir(teacher_dir).last_state()["global_step"]))
         sr_robots = [r for r, _ in sr]
         per_robot = args.transitions // 10 // len(sr)
         parts = [pipeline.teacher_data(load_run(run), [robot], per_robot, work / "data" / f"sr_{Path(robot).stem}")
@@ -236,6 +249,7 @@ def run(args) -> int:
         uni = evaluate_policy(teacher, sr_robots, episodes=args.eval_episodes, deterministic=True)["mean_return"]
         ablations["teacher_returns_on_sr_robots"] = {"sr_mlps": float(np.mean(sr_ret)), "universal": uni}
         ablations["sr_robots"] = [Path(r).stem for r in sr_robots]
+        ablations["sr_steps"] = int(RunDir(sr[0][1]).last_state()["global_step"])
         lap("ablation_teachers", t0)
 
     # ---- inference cost (Table 7.1 shape), measured in this process at batch 1, one thread -------
@@ -249,7 +263,8 @@ def run(args) -> int:
         thesis.eval()
         thesis_no_cache = transformer_analytic_flops(thesis.config, fa=False)  # attention recomputed per step
         cost = {"teacher_thesis": teacher_row("ModuMorph teacher, thesis size (untrained)", thesis, obs),
-                "teacher": teacher_row("MetaMorph* teacher (cpu preset)", teacher.policy, obs, teacher.normalize)}
+                "teacher": teacher_row(f"{FAMILY.get(teacher.config.policy, teacher.config.policy)} teacher "
+                                       f"({teacher.config.preset} preset)", teacher.policy, obs, teacher.normalize)}
 
         for student in students:
             run_s = load_student(work / "runs" / f"{student}_s0")
@@ -292,6 +307,7 @@ def run(args) -> int:
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": machine,
         "settings": {"task": teacher.task, "teacher": str(teacher_dir), "teacher_policy": teacher.config.policy,
+                     "teacher_preset": teacher.config.preset, "teacher_command": _teacher_command(teacher_dir),
                      "teacher_steps": int(RunDir(teacher_dir).last_state()["global_step"]),
                      "train_robots": len(sets["train"]), "test_robots": len(sets["test"]),
                      "pd_robots": {f"{m}x": len(r) for m, r in pd.items()}, "transitions": args.transitions,
@@ -404,12 +420,15 @@ def _markdown(p: dict, students: list[str]) -> str:
         "# HyperDistill: teacher vs generated specialists (flat terrain)", "",
         f"Produced by `{p['command']}` on {p['date']}; total {p['total_minutes']:.0f} min.", "",
         f"Machine: {machine_markdown(p['machine'])}.", "",
-        f"Teacher: `{s['teacher']}` ({s['teacher_policy']}, `cpu` preset, trained by `hyperpolicy bench modumorph`). "
+        f"Teacher: `{s['teacher']}` ({s['teacher_policy']}, `{s.get('teacher_preset', 'cpu')}` preset, "
+        f"{s['teacher_steps']:,} PPO steps, trained by `{s.get('teacher_command') or 'hyperpolicy bench modumorph'}`). "
         f"{s['train_robots']} training robots, {s['test_robots']} held-out robots of unseen topology. PD robots = "
         f"training robots + 1-3-mutation variants ({', '.join(f'{k}: {v}' for k, v in s['pd_robots'].items())}); "
         f"{s['transitions']:,} teacher transitions per dataset (equal across PD sizes). Every student: "
         f"{s['samples']:,} distillation samples, batch {s['batch_size']}, Adam 3e-4, clip 0.5, {s['seeds']} seeds, "
-        f"KL(teacher || student) with the teacher's std. HN-RL: {s['hnrl_steps']:,} PPO steps (the teacher's budget).",
+        f"KL(teacher || student) with the teacher's std. HN-RL: {s['hnrl_steps']:,} PPO steps"
+        + (" (the teacher's budget)." if s["hnrl_steps"] >= s["teacher_steps"] else
+           f" ({s['hnrl_steps'] / s['teacher_steps']:.0%} of the teacher's budget)."),
         "",
         "## Inference cost (shape of thesis Table 7.1)", "",
         f"Measured in one process, batch 1, one thread, on held-out robot `{s['cost_robot']}` "
@@ -493,7 +512,8 @@ def _markdown(p: dict, students: list[str]) -> str:
         if "teacher_returns_on_sr_robots" in a:
             tr = a["teacher_returns_on_sr_robots"]
             lines += ["", f"Teacher choice uses robots {', '.join(a['sr_robots'])}: their single-robot MLP teachers "
-                      f"(SR-fair runs of bench modumorph) return {tr['sr_mlps']:.1f} on average, the universal teacher "
+                      f"(SR-fair: the universal teacher's per-robot budget, {a.get('sr_steps', 12_288):,} steps) "
+                      f"return {tr['sr_mlps']:.1f} on average, the universal teacher "
                       f"{tr['universal']:.1f}; 'training robots' are these robots. pd_Nx: N x the training robots at "
                       "equal total transitions; no_dropout: context dropout 0 instead of 0.1; encoder_*: MLP or GNN "
                       "context encoder instead of the 1-layer Transformer (pd_10x). The teacher-choice students "
