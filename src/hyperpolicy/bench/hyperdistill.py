@@ -232,16 +232,18 @@ def run(args) -> int:
         sr = _sr_teachers(args, sets, int(RunDir(teacher_dir).last_state()["global_step"]))
         sr_robots = [r for r, _ in sr]
         per_robot = args.transitions // 10 // len(sr)
-        parts = [pipeline.teacher_data(load_run(run), [robot], per_robot, work / "data" / f"sr_{Path(robot).stem}")
+        sr_steps = int(RunDir(sr[0][1]).last_state()["global_step"])
+        # data and students named after the SR teachers' budget: other SR teachers, other data
+        parts = [pipeline.teacher_data(load_run(run), [robot], per_robot, work / "data" / f"sr_{Path(run).name}")
                  for robot, run in sr]
-        merged = work / "data" / "sr_merged"
+        merged = work / "data" / f"sr_merged_{sr_steps}"
         if not (merged / "manifest.json").exists():
             merge_datasets(parts, merged)
         universal = pipeline.teacher_data(teacher, sr_robots, per_robot, work / "data" / "universal_sr_robots")
         sub = {"train": sr_robots, "test": sets["test"]}
         for name, d in (("teacher_sr_mlps", merged), ("teacher_universal", universal)):
             rd = _distill(d, "hyperdistill", 0, args.ablation_samples // 2, args.batch_size,
-                          work / "runs" / f"abl_{name}")
+                          work / "runs" / (f"abl_{name}_{sr_steps}" if name == "teacher_sr_mlps" else f"abl_{name}"))
             ablations[name] = {k: v["mean_return"] for k, v in _eval_student(rd, sub, args.eval_episodes).items()}
             print(f"[bench] ablation {name}: {ablations[name]}")
         sr_ret = [evaluate_policy(load_run(run), [robot], episodes=args.eval_episodes,
@@ -249,7 +251,7 @@ def run(args) -> int:
         uni = evaluate_policy(teacher, sr_robots, episodes=args.eval_episodes, deterministic=True)["mean_return"]
         ablations["teacher_returns_on_sr_robots"] = {"sr_mlps": float(np.mean(sr_ret)), "universal": uni}
         ablations["sr_robots"] = [Path(r).stem for r in sr_robots]
-        ablations["sr_steps"] = int(RunDir(sr[0][1]).last_state()["global_step"])
+        ablations["sr_steps"] = sr_steps
         lap("ablation_teachers", t0)
 
     # ---- inference cost (Table 7.1 shape), measured in this process at batch 1, one thread -------
