@@ -36,7 +36,9 @@ from hyperpolicy.morphology.design import (
     generate_robots,
     is_robot_set,
     load_robot_set,
+    load_robots,
     morphology_hash,
+    split_by_topology,
     write_robot_set,
 )
 from hyperpolicy.morphology.design.robotset import robot_files
@@ -83,8 +85,6 @@ def train_test_sets(root: str | Path, n_train: int, n_test: int, teacher: str | 
     root = Path(root)
     heldout = Path(teacher) / "heldout" if teacher is not None else None
     if heldout is not None and is_robot_set(heldout):
-        from hyperpolicy.morphology.design import load_robots
-
         train, test = load_robots(Path(teacher) / "robots", ""), load_robot_set(heldout)
         if len(train) != n_train:
             raise PipelineError(f"{teacher}: the teacher has {len(train)} training robots, {n_train} asked for")
@@ -103,8 +103,6 @@ def pool_sets(root: str | Path, pool: str | Path, n_train: int, n_test: int, see
     """``n_train`` robots drawn from the robots ``pool`` names (e.g. the UNIMAL release's ``xml/``) and ``n_test``
     held-out robots of a limb-tree shape no training robot has (:func:`split_by_topology`), as robot sets under
     ``root``: written once, then checked."""
-    from hyperpolicy.morphology.design import load_robots, split_by_topology
-
     root = Path(root)
     train, test = split_by_topology(load_robots(pool, "--robots"), n_train, n_test, seed)
     what = f"of the split of {pool} (seed {seed}, {n_train} training, {n_test} held-out)"

@@ -96,7 +96,7 @@ def pack_run(run: str | Path, out: str | Path, command: str | None = None, heldo
 
     ``heldout`` (robots: a set, a folder of XMLs or a file) is copied as the robot set ``heldout/``, the
     teacher's held-out robots (``quickstart`` and ``bench hyperdistill`` evaluate on them); they must share no
-    robot (name or morphology hash) and no limb-tree shape (:func:`topology_key`) with the training robots.
+    limb-tree shape (:func:`topology_key`, hence no robot) with the training robots.
 
     The packed run is finished at the packed checkpoint: an unfinished source (a run still training) gets its
     budget ``ppo.total_steps`` set to the steps done and its checkpoint marked done, so that it is reused as a
@@ -130,11 +130,7 @@ def pack_run(run: str | Path, out: str | Path, command: str | None = None, heldo
         if same:
             raise CheckpointError(f"--heldout {heldout}: {len(same)} robot(s) share a limb-tree shape with a training "
                                   f"robot ({'; '.join(same[:3])}); held-out robots must be of unseen topology")
-        summary["heldout"] = {m.name: morphology_hash(m) for m in held}
-        both = sorted(set(summary["heldout"]) & set(summary["robots"])) + sorted(
-            n for n, h in summary["heldout"].items() if h in set(summary["robots"].values()))
-        if both:
-            raise CheckpointError(f"--heldout {heldout}: {both[:3]} are training robots too")
+        summary["heldout"] = {m.name: morphology_hash(m) for m in held}  # a training robot shares its own shape
     with atomic_dir(out) as tmp:
         dst = RunDir(tmp)
         raw = src.read_config()
