@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from hyperpolicy.bench.hyperlora import METHODS
+from hyperpolicy.bench.hyperlora import LABELS, METHODS
 from hyperpolicy.cli import main
 from hyperpolicy.envs.manipulation.splits import load_split
 from vla.vla_data import TINY
@@ -59,7 +59,8 @@ def test_a_state_obs_run_adapts_a_state_source_and_records_obs(state_bench, caps
         (run,) = payload["results"][m]["runs"].values()
         assert run["steps"] == 2 and 0 <= run["adaptation"] <= 1
         cfg = json.loads((work / "runs" / f"{m}_k1_s0" / "config.json").read_text())
-        assert cfg["policy_config"]["obs"] == "state" and cfg["pretrained"] == str(work / "runs" / "source")
+        start = "init_from" if m == "full-ft" else "pretrained"
+        assert cfg["policy_config"]["obs"] == "state" and cfg[start] == str(work / "runs" / "source")
         assert cfg["ema_decay"] == payload["settings"]["ema_decay"] == 0.99  # --ema-decay's default
     # image and state runs never share a work folder, and a source VLA trained on the other observations is refused
     mixed = [*argv]
@@ -87,8 +88,16 @@ def test_it_writes_json_markdown_and_plot_for_every_method_and_group(bench):
         assert (run["unseen"] is None) == (m == "st-lora") and (run["source"] is None) == (m == "st-lora")
         c = res[m]["cost"]
         assert c["trainable_params"] > 0 and set(c["adapter_bytes"]) == {"1", "10", "30", "100"}
-        assert f"| {dict(hyperlora='HyperLoRA', **{'mt-lora': 'MT-LoRA', 'st-lora': 'ST-LoRA'})[m]} | 1 |" in md
+        assert f"| {LABELS[m]} | 1 |" in md
     mem = {m: res[m]["cost"]["adapter_bytes"] for m in METHODS}
+    # full fine-tuning: every weight of the source trained (from its EMA weights), one whole copy for all tasks
+    ft = res["full-ft"]["cost"]
+    assert ft["trainable_params"] == ft["total_params"] > res["mt-lora"]["cost"]["trainable_params"]
+    assert mem["full-ft"]["100"] == mem["full-ft"]["1"] == 4 * ft["total_params"]
+    cfg = json.loads((tmp / "work" / "runs" / "full-ft_k1_s0" / "config.json").read_text())
+    assert cfg["policy"] == "monolithic" and cfg["init_from"] == str(tmp / "work" / "runs" / "source")
+    assert cfg["pretrained"] is None and cfg["lr"] == payload["settings"]["full_ft_lr"] == 3e-4
+    assert "| full fine-tuning | – |" in md and "all weights" in md
     assert mem["st-lora"]["100"] == 100 * mem["st-lora"]["1"]  # one adapter per task
     assert mem["hyperlora"]["100"] == mem["hyperlora"]["1"] and mem["mt-lora"]["100"] == mem["mt-lora"]["1"]
     assert "hyperlora_ge_mt_lora_k1" in payload["targets"] and "Targets (issue 12)" in md

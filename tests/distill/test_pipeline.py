@@ -174,3 +174,29 @@ def test_bench_modumorph_tiny(tmp_path):
     before = run.last_checkpoint()
     assert main(argv) == 0
     assert run.last_checkpoint() == before and len(run.read_metrics()) == 1
+
+
+def test_bench_modumorph_jobs_and_ablation_seeds(tmp_path):
+    """--jobs 2 trains side by side in spawned processes and gives what one process gives; --ablation-seeds sets
+    the FA-only run's seeds apart from the main methods'; --learn-std reaches every run's policy config."""
+    js = tmp_path / "mm.json"
+    base = ["bench", "modumorph", "--work", str(tmp_path / "w"), "--docs", str(tmp_path / "d"),
+            "--methods", "metamorph_star,modumorph_fa", "--seeds", "2", "--ablation-seeds", "1", "--steps", "2048",
+            "--train-robots", "2", "--test-robots", "2", "--sr-robots", "1", "--episode-length", "40",
+            "--epochs", "1", "--learn-std"]
+    assert main([*base, "--json", str(js), "--jobs", "2"]) == 0
+    p = json.loads(js.read_text())
+    assert sorted(p["results"]["methods"]["metamorph_star"]["seeds"]) == ["0", "1"]
+    assert sorted(p["results"]["methods"]["modumorph_fa"]["seeds"]) == ["0"]
+    assert p["settings"]["seeds_per_method"] == {"metamorph_star": 2, "modumorph_fa": 1}
+    assert "--learn-std" in p["command"] and "--ablation-seeds 1" in p["command"] and "None" not in p["command"]
+    for name in ("metamorph_star_s0", "metamorph_star_s1", "modumorph_fa_s0"):
+        cfg = json.loads((tmp_path / "w" / "runs" / name / "config.json").read_text())
+        assert cfg["policy_overrides"]["learn_std"] is True
+    assert not (tmp_path / "w" / "runs" / "modumorph_fa_s1").exists()
+    md = (tmp_path / "d" / "modumorph.md").read_text()
+    assert "FA only (1 seed)" in md and "1 for the FA-only / HN-only ablations" in md
+    # the same figures from one process, reusing the runs the two processes trained
+    js1 = tmp_path / "mm1.json"
+    assert main([*base, "--json", str(js1)]) == 0
+    assert json.loads(js1.read_text())["results"] == p["results"]

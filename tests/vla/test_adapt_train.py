@@ -233,6 +233,42 @@ def test_cli_adapts_and_resumes(data, runs, tmp_path, capsys):
     assert "--pretrained" in err and "conflicts" in err
 
 
+# ---- full fine-tuning (--init-from) ----------------------------------------------------------------------------
+
+
+def test_init_from_starts_at_the_pretrained_weights_and_trains_all_of_them(data, runs, tiny_text, tmp_path):
+    cfg = VLATrainConfig(data=str(data), policy="monolithic", init_from=str(runs["monolithic"]), steps=3,
+                         batch_size=8, warmup_steps=1, log_every=1, lr=3e-3, ema_decay=0.0, progress=False,
+                         policy_overrides=dict(NO_AUG))
+    pretrained = load_vla_run(runs["monolithic"], text=tiny_text).policy
+    _, policy, _ = prepare(cfg, tiny_text)
+    theirs = pretrained.state_dict()
+    mine = policy.state_dict()
+    assert mine.keys() == theirs.keys() and all(torch.equal(mine[k], theirs[k]) for k in mine)  # stats included
+    assert policy.config.layers == 2  # the architecture of the run, not of the preset
+    assert all(p.requires_grad for p in policy.parameters())
+    out = train(cfg, tmp_path / "ft", log=quiet, text=tiny_text)
+    tuned = load_vla_run(out, text=tiny_text).policy.state_dict()
+    changed = [k for k, v in tuned.items() if v.is_floating_point() and not torch.equal(v, theirs[k])]
+    assert any(k.startswith("vision.") or k.startswith("weights.") for k in changed)
+    for k in ("state_mean", "state_std", "action_mean", "action_std"):  # the pretrained run's statistics kept
+        assert torch.equal(tuned[k], theirs[k]), k
+
+
+def test_init_from_errors_name_the_field_and_write_nothing(data, runs, tmp_path, capsys):
+    out = tmp_path / "ft"
+    err = _cli_fails(_argv(data, out, "monolithic", "--init-from", str(runs["hypervla"])), capsys, out)
+    assert f"{runs['hypervla'] / 'config.json'}: policy is 'hypervla'" in err and "'monolithic'" in err
+    err = _cli_fails(_argv(data, out, "monolithic", "--init-from", str(tmp_path / "nothing")), capsys, out)
+    assert "no such run directory" in err
+    err = _cli_fails(_argv(data, out, "monolithic", "--init-from", str(runs["monolithic"]), "--chunk-size", "2"),
+                     capsys, out)
+    assert "policy_config.chunk_size" in err and "--init-from run" in err
+    err = _cli_fails(_argv(data, out, "mt-lora", "--pretrained", str(runs["monolithic"]), "--init-from",
+                           str(runs["monolithic"])), capsys, out)
+    assert "VLATrainConfig.init_from" in err
+
+
 # ---- K-shot data ------------------------------------------------------------------------------------------------
 
 

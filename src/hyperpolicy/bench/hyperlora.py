@@ -10,7 +10,9 @@ One command, resumable, every step reusing what an earlier invocation finished:
     # SOURCE the monolithic VLA pretrained on the source tasks: --source RUN reuses one (e.g. bench hypervla's
     #        monolithic run), else WORK/runs/source is trained (or reused / resumed) with its cpu preset
     # ADAPT  method x K x seed -> WORK/runs/<method>_k<K>_s<seed>: ``vla train --policy <method> --pretrained
-    #        SOURCE --episodes-per-task K`` (the one BC loop; finished runs reused, interrupted ones resumed)
+    #        SOURCE --episodes-per-task K`` (the one BC loop; finished runs reused, interrupted ones resumed);
+#        full-ft, the reference row: ``vla train --policy monolithic --init-from SOURCE`` (every weight trained,
+#        at --full-ft-lr)
     # EVAL   closed loop, new layouts (MT1 seed --eval-seed): adaptation tasks; unseen tasks zero-shot (HyperLoRA
     #        generates adapters from the new instruction, MT-LoRA applies its shared adapter; ST-LoRA has no
     #        adapter for them: n/a); source tasks after adaptation (forgetting; ST-LoRA: n/a); the source VLA
@@ -52,12 +54,15 @@ from hyperpolicy.bench.common import cached_evaluation, parse_choices
 from hyperpolicy.bench.hypervla import BenchSettingsError, check_settings
 from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
-METHODS = ("hyperlora", "mt-lora", "st-lora")
-LABELS = {"hyperlora": "HyperLoRA", "mt-lora": "MT-LoRA", "st-lora": "ST-LoRA", "source": "source VLA (no adaptation)"}
+METHODS = ("hyperlora", "mt-lora", "st-lora", "full-ft")
+LABELS = {"hyperlora": "HyperLoRA", "mt-lora": "MT-LoRA", "st-lora": "ST-LoRA", "full-ft": "full fine-tuning",
+          "source": "source VLA (no adaptation)"}
+FULL_FT = "full-ft"
+"""The reference row: every weight of the source VLA trained (``vla train --policy monolithic --init-from SOURCE``)."""
 GROUPS = ("adaptation", "unseen", "source")
 GROUP_LABELS = {"adaptation": "adaptation tasks", "unseen": "unseen tasks (zero-shot)",
                 "source": "source tasks (forgetting)"}
-ZERO_SHOT = {"hyperlora": True, "mt-lora": True, "st-lora": False}
+ZERO_SHOT = {"hyperlora": True, "mt-lora": True, "st-lora": False, "full-ft": True}
 """Whether a method can act on a task it has no data for (ST-LoRA has one adapter per adaptation task)."""
 MEMORY_TASKS = (10, 30, 100)
 """Numbers of tasks T for the adapter-memory column (plus the split's adaptation tasks)."""
@@ -89,6 +94,8 @@ def register(sub) -> None:
     p.add_argument("--steps", type=int, default=300, help="adaptation steps per run (default %(default)s)")
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3, help="adaptation peak learning rate (default %(default)s)")
+    p.add_argument("--full-ft-lr", type=float, default=3e-4,
+                   help="peak learning rate of full fine-tuning (default %(default)s, the source's pretraining LR)")
     p.add_argument("--ema-decay", type=float, default=0.99,
                    help="EMA decay of the adaptation runs, whose EMA weights are evaluated (default %(default)s: "
                         "0.99^300 = 5 %% of the step-1 weights left after 300 steps; the preset's 0.999 for 2,000-step "
@@ -213,9 +220,17 @@ def evaluate(run_dir: Path, group: str, tasks: tuple[str, ...], args, work: Path
 
 
 def cost(policy, n_adaptation: int) -> dict[str, Any]:
-    """Trainable parameters (``parameter_report``) and adapter bytes for T tasks."""
-    report = policy.parameter_report()
+    """Trainable parameters (``parameter_report``) and adapter bytes for T tasks; for full fine-tuning (no
+    adapters) every parameter, and the bytes of the one fine-tuned copy that serves every task."""
     tasks = sorted({n_adaptation, *MEMORY_TASKS})
+    if not hasattr(policy, "parameter_report"):
+        params = list(policy.parameters())
+        total, trainable = sum(p.numel() for p in params), sum(p.numel() for p in params if p.requires_grad)
+        nbytes = sum(p.numel() * p.element_size() for p in params)
+        return {"total_params": total, "trainable_params": trainable, "adapter_params": None,
+                "trainable_by_module": None, "adapter_numel_per_task": None,
+                "adapter_bytes": {str(t): nbytes for t in tasks}, "rank": None}
+    report = policy.parameter_report()
     return {"total_params": report.total, "trainable_params": report.trainable, "adapter_params": report.adapters,
             "trainable_by_module": report.by_module, "adapter_numel_per_task": policy.adapter_numel,
             "adapter_bytes": {str(t): policy.adapter_bytes(t) for t in tasks}, "rank": policy.config.rank}
@@ -254,7 +269,8 @@ def run(args) -> int:
                           "source_episodes": args.source_episodes, "source_steps": args.source_steps,
                           "image_size": args.image_size, "camera": args.camera, "obs": args.obs, "steps": args.steps,
                           "batch_size": args.batch_size, "lr": args.lr, "ema_decay": args.ema_decay,
-                          "policy_overrides": overrides})
+                          "policy_overrides": overrides,
+                          **({"full_ft_lr": args.full_ft_lr} if FULL_FT in methods else {})})
     timings_path = work / "train_seconds.json"
     timings = json.loads(timings_path.read_text()) if timings_path.exists() else {}
 
@@ -306,10 +322,12 @@ def run(args) -> int:
                 for seed in range(args.seeds):
                     name = f"{method}_k{k}_s{seed}"
                     run_dir = work / "runs" / name
+                    start = ({"policy": "monolithic", "init_from": str(source_run), "lr": args.full_ft_lr}
+                             if method == FULL_FT else {"policy": method, "pretrained": str(source_run), "lr": args.lr})
                     cfg = VLATrainConfig.preset_config(
-                        "cpu", data=str(target), policy=method, pretrained=str(source_run),
+                        "cpu", data=str(target), **start,
                         policy_overrides=overrides[method], episodes_per_task=k, seed=seed, steps=args.steps,
-                        batch_size=args.batch_size, lr=args.lr, warmup_steps=min(50, max(1, args.steps // 10)),
+                        batch_size=args.batch_size, warmup_steps=min(50, max(1, args.steps // 10)),
                         ema_decay=args.ema_decay,
                         checkpoint_every=max(1, min(100, args.steps)), keep_checkpoints=1,
                         progress=not args.no_progress)
@@ -342,7 +360,7 @@ def run(args) -> int:
         "machine": end_machine_record(machine),
         "settings": {"split": args.split, "tasks": {k: list(v) for k, v in groups.items()}, "shots": shots,
                      "seeds": args.seeds, "steps": args.steps, "batch_size": args.batch_size, "lr": args.lr,
-                     "ema_decay": args.ema_decay,
+                     "ema_decay": args.ema_decay, "full_ft_lr": args.full_ft_lr,
                      "source_steps": args.source_steps, "source_episodes": args.source_episodes,
                      "image_size": args.image_size, "camera": args.camera, "obs": args.obs, "preset": "cpu",
                      "policy_overrides": overrides, "eval_episodes_per_task": args.eval_episodes,
@@ -447,11 +465,14 @@ def markdown(p: dict, name: str = "hyperlora") -> str:
               "| --- | ---: | ---: | ---: | " + " | ".join("---:" for _ in mem_tasks) + " |"]
     for m in methods:
         c = res[m]["cost"]
-        lines.append(f"| {LABELS[m]} | {c['rank']} | {c['trainable_params']:,} | {c['adapter_numel_per_task']:,} | "
+        per_task = "all weights" if c["adapter_numel_per_task"] is None else f"{c['adapter_numel_per_task']:,}"
+        lines.append(f"| {LABELS[m]} | {c['rank'] or '–'} | {c['trainable_params']:,} | {per_task} | "
                      + " | ".join(_bytes(c["adapter_bytes"][t]) for t in mem_tasks) + " |")
     lines += ["", "Adapter memory is what serving T tasks stores besides the frozen base and the action head "
               "(float32): HyperLoRA its hypernetwork (constant in T), MT-LoRA its one adapter, ST-LoRA one adapter "
-              "per task. ST-LoRA has no adapter for unseen or source tasks (n/a)."]
+              "per task. ST-LoRA has no adapter for unseen or source tasks (n/a)." +
+              (" Full fine-tuning trains every weight of the source VLA and stores one fine-tuned copy of the "
+               f"whole model for all tasks (its peak LR {s['full_ft_lr']:g})." if FULL_FT in methods else "")]
     t = p["targets"]
     checks = []
     for k in (1, 5):

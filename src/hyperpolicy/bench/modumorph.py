@@ -28,6 +28,7 @@ METHODS = {
     "modumorph_fa": ("modumorph", {"fa": True, "hn": False}),
     "modumorph_hn": ("modumorph", {"fa": False, "hn": True}),
 }
+ABLATIONS = ("modumorph_fa", "modumorph_hn")
 LABELS = {"metamorph_star": "MetaMorph*", "modumorph": "ModuMorph (FA+HN)", "modumorph_fa": "FA only",
           "modumorph_hn": "HN only", "sr_mlp": "SR-fair MLP"}
 VARIANT_PARAMS = ("joint_range", "gear")
@@ -41,6 +42,8 @@ def register(sub) -> None:
     p.add_argument("--docs", default="docs/results", help="markdown + PNG output folder")
     p.add_argument("--methods", default="metamorph_star,modumorph", help=f"comma list of {sorted(METHODS)}")
     p.add_argument("--seeds", type=int, default=2)
+    p.add_argument("--ablation-seeds", type=int, default=None,
+                   help="seeds of the FA-only / HN-only ablations (default: --seeds)")
     p.add_argument("--steps", type=int, default=147_456, help="env steps per multi-robot run")
     p.add_argument("--train-robots", type=int, default=12)
     p.add_argument("--test-robots", type=int, default=12)
@@ -50,6 +53,11 @@ def register(sub) -> None:
     p.add_argument("--sr-robots", type=int, default=3, help="robots that get an SR-fair single-robot MLP")
     p.add_argument("--episode-length", type=int, default=1000)
     p.add_argument("--epochs", type=int, default=4)
+    p.add_argument("--learn-std", action="store_true",
+                   help="learned log-std in every run (the shipped teacher's setting) instead of the preset's "
+                        "fixed std")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="runs trained side by side, one process and one torch thread each (default %(default)s)")
     p.set_defaults(func=run)
 
 
@@ -94,6 +102,40 @@ def _evaluate(run_dir: Path, sets: dict[str, list[str]], which: list[str]) -> di
     return {name: evaluate_policy(run, sets[name], episodes=1, deterministic=True) for name in which}
 
 
+def _job(job, sets: dict[str, list[str]], args, threads: int | None) -> tuple[dict, float, float]:
+    """Train (or reuse) one run and evaluate it: (results per robot set, train seconds, eval seconds)."""
+    from hyperpolicy.rl.evaluate import evaluate_policy, load_run
+
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
+    method, seed, policy, overrides, robots, steps, out, which = job
+    overrides = {**overrides, **({"learn_std": True} if args.learn_std else {})}
+    t0 = time.perf_counter()
+    run_dir = train_method(policy, overrides, robots, seed, steps, args, out)
+    t1 = time.perf_counter()
+    if which is None:  # an SR-fair MLP: its own robot only
+        ev = {"robot": evaluate_policy(load_run(run_dir), robots, episodes=1, deterministic=True)}
+    else:
+        ev = _evaluate(run_dir, sets, which)
+    print(f"[bench] {out.name}: " + ", ".join(f"{k} {v['mean_return']:.1f}" for k, v in ev.items()), flush=True)
+    return ev, t1 - t0, time.perf_counter() - t1
+
+
+def _run_jobs(jobs: list, sets: dict[str, list[str]], args) -> list:
+    """Every job's result in job order; ``--jobs N`` runs N of them at a time in spawned processes with one torch
+    thread each (N processes x 1 thread keeps N cores busy without oversubscribing them)."""
+    if args.jobs <= 1:
+        return [_job(j, sets, args, None) for j in jobs]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(_job, j, sets, args, 1) for j in jobs]
+        return [f.result() for f in futures]
+
+
 def _mean_std(values: list[float]) -> tuple[float, float]:
     return float(np.mean(values)), float(np.std(values))
 
@@ -110,30 +152,23 @@ def run(args) -> int:
     eval_sets = ["train", "test", *[f"variants_{p}" for p in VARIANT_PARAMS]]
     results: dict = {"methods": {}, "sr_mlp": {}}
     timings = {}
-    for method in methods:
-        policy, overrides = METHODS[method]
-        results["methods"][method] = {"seeds": {}}
-        for seed in range(args.seeds):
-            t0 = time.perf_counter()
-            run_dir = train_method(policy, overrides, sets["train"], seed, args.steps, args,
-                             work / "runs" / f"{method}_s{seed}")
-            t1 = time.perf_counter()
-            ev = _evaluate(run_dir, sets, eval_sets)
-            timings[f"{method}_s{seed}"] = {"train_s": t1 - t0, "eval_s": time.perf_counter() - t1}
-            results["methods"][method]["seeds"][seed] = {k: {"mean_return": v["mean_return"],
-                                                             "mean_length": v["mean_length"],
-                                                             "per_robot": v["per_robot"]} for k, v in ev.items()}
-            print(f"[bench] {method} seed {seed}: " + ", ".join(f"{k} {v['mean_return']:.1f}" for k, v in ev.items()))
+    seeds_of = {m: (args.ablation_seeds if args.ablation_seeds is not None and m in ABLATIONS else args.seeds)
+                for m in methods}
     # SR-fair: one MLP per robot with the per-robot budget of the multi-robot runs
     sr_steps = max(args.steps // max(1, len(sets["train"])), 8 * 128)
-    for robot in sets["train"][: args.sr_robots]:
-        name = Path(robot).stem
-        for seed in range(args.seeds):
-            run_dir = train_method("mlp", {}, [robot], seed, sr_steps, args, work / "runs" / f"sr_mlp_{name}_s{seed}")
-            from hyperpolicy.rl.evaluate import evaluate_policy, load_run
-
-            ev = evaluate_policy(load_run(run_dir), [robot], episodes=1, deterministic=True)
-            results["sr_mlp"].setdefault(name, {})[seed] = ev["mean_return"]
+    jobs = [(m, seed, *METHODS[m], sets["train"], args.steps, work / "runs" / f"{m}_s{seed}", eval_sets)
+            for m in methods for seed in range(seeds_of[m])]
+    jobs += [("sr_mlp", seed, "mlp", {}, [robot], sr_steps, work / "runs" / f"sr_mlp_{Path(robot).stem}_s{seed}",
+              None) for robot in sets["train"][: args.sr_robots] for seed in range(args.seeds)]
+    for job, (ev, train_s, eval_s) in zip(jobs, _run_jobs(jobs, sets, args), strict=True):
+        method, seed, robots = job[0], job[1], job[4]
+        if method == "sr_mlp":
+            results["sr_mlp"].setdefault(Path(robots[0]).stem, {})[seed] = ev["robot"]["mean_return"]
+            continue
+        timings[f"{method}_s{seed}"] = {"train_s": train_s, "eval_s": eval_s}
+        results["methods"].setdefault(method, {"seeds": {}})["seeds"][seed] = {
+            k: {"mean_return": v["mean_return"], "mean_length": v["mean_length"], "per_robot": v["per_robot"]}
+            for k, v in ev.items()}
 
     # ---- summary ------------------------------------------------------------------------------
     summary = {}
@@ -149,19 +184,21 @@ def run(args) -> int:
                              for s in range(args.seeds)]) if results["sr_mlp"] else None)
     payload = {
         "command": "hyperpolicy bench modumorph " + " ".join(
-            f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("func", "command", "bench")),
+            f"--{k.replace('_', '-')}" + ("" if v is True else f" {v}") for k, v in vars(args).items()
+            if k not in ("func", "command", "bench") and v is not None and v is not False),
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": end_machine_record(machine),
         "settings": {"task": "flat", "preset": args.preset, "steps_per_run": args.steps, "seeds": args.seeds,
                      "train_robots": len(sets["train"]), "test_robots": len(sets["test"]), "robot_pool": args.robots,
                      "variants": {p: len(sets[f"variants_{p}"]) for p in VARIANT_PARAMS},
+                     "seeds_per_method": seeds_of, "learn_std": args.learn_std, "jobs": args.jobs,
                      "episode_length": args.episode_length, "ppo_epochs": args.epochs, "target_kl": 0.05,
                      "sr_fair_steps_per_robot": sr_steps},
         "summary": summary, "sr_mlp_summary": sr_summary, "results": results, "timings_s": timings,
         "total_minutes": (time.perf_counter() - t_start) / 60,
     }
     atomic_write_json(args.json, payload)
-    groups = {LABELS[m]: [work / "runs" / f"{m}_s{s}" for s in range(args.seeds)] for m in methods}
+    groups = {LABELS[m]: [work / "runs" / f"{m}_s{s}" for s in range(seeds_of[m])] for m in methods}
     docs.mkdir(parents=True, exist_ok=True)
     plot_curves(groups, docs / "modumorph_curves.png", title="flat, training return (mean ± std over seeds)")
     atomic_write_text(docs / "modumorph.md", _markdown(payload, methods))
@@ -169,6 +206,11 @@ def run(args) -> int:
     print(f"[bench] wrote {args.json}, {docs / 'modumorph.md'}, {docs / 'modumorph_curves.png'} "
           f"in {payload['total_minutes']:.1f} min")
     return 0
+
+
+def _ablation_seeds(s: dict) -> str:
+    n = {s.get("seeds_per_method", {}).get(m) for m in ABLATIONS} - {None, s["seeds"]}
+    return f" ({', '.join(map(str, sorted(n)))} for the FA-only / HN-only ablations)" if n else ""
 
 
 def _markdown(p: dict, methods: list[str]) -> str:
@@ -185,7 +227,8 @@ def _markdown(p: dict, methods: list[str]) -> str:
          "topology (seed 1, checked disjoint), ") +
         f"{s['variants']['joint_range']} joint-range (kinematics) and "
         f"{s['variants']['gear']} gear (dynamics) variants of the training robots. {s['steps_per_run']:,} env steps "
-        f"per run, {s['seeds']} seeds, preset `{s['preset']}`, PPO {s['ppo_epochs']} epochs, KL stop "
+        f"per run, {s['seeds']} seeds{_ablation_seeds(s)}, preset `{s['preset']}`"
+        f"{' with a learned log-std' if s.get('learn_std') else ''}, PPO {s['ppo_epochs']} epochs, KL stop "
         f"{s['target_kl']}, episodes of {s['episode_length']} steps. Returns: one deterministic episode per robot, "
         "mean over robots, then mean ± std over seeds.", "",
         "| method | training robots | held-out robots (zero-shot) | joint-range variants | gear variants |",
@@ -193,7 +236,9 @@ def _markdown(p: dict, methods: list[str]) -> str:
     ]
     for m in methods:
         r = p["summary"][m]
-        lines.append(f"| {LABELS[m]} | {fmt(r['train'])} | {fmt(r['test'])} | {fmt(r['variants_joint_range'])} | "
+        n = s.get("seeds_per_method", {}).get(m, s["seeds"])
+        label = f"{LABELS[m]}{' (1 seed)' if n == 1 and s['seeds'] > 1 else ''}"
+        lines.append(f"| {label} | {fmt(r['train'])} | {fmt(r['test'])} | {fmt(r['variants_joint_range'])} | "
                      f"{fmt(r['variants_gear'])} |")
     if p["sr_mlp_summary"]:
         names = ", ".join(f"`{n}`" for n in p["results"]["sr_mlp"])

@@ -90,6 +90,11 @@ class VLATrainConfig:
     pretrained: str | None = None
     """VLA run of the pretrained monolithic VLA that hyperlora / mt-lora / st-lora adapt (its EMA weights at the
     newest checkpoint, frozen; the LoRA adapters and the action head are trained)."""
+    init_from: str | None = None
+    """Full fine-tuning: a VLA run of this same (from-scratch) policy type whose EMA weights at its newest intact
+    checkpoint initialise every parameter of this run, all of them trained. The architecture and the normalisation
+    statistics are that run's; ``policy_overrides`` may change only the fields that leave the weights' shapes alone
+    (augmentation, the action queue, the vision LR)."""
     preset: str = "cpu"
     """Model size and schedule preset: ``thesis`` or ``cpu``."""
     policy_overrides: dict[str, Any] = field(default_factory=dict)
@@ -160,11 +165,16 @@ class VLATrainConfig:
         if adapts is None and self.pretrained:
             raise ValueError(f"VLATrainConfig.pretrained: the '{self.policy}' policy is trained from scratch; "
                              f"--pretrained is for {sorted(k for k, c in POLICIES.items() if c.adapts)}")
+        if self.init_from is not None and adapts is not None:
+            scratch = sorted(k for k, c in POLICIES.items() if not c.adapts)
+            raise ValueError(f"VLATrainConfig.init_from: the '{self.policy}' policy adapts --pretrained; --init-from "
+                             f"is for the policies trained from scratch ({scratch})")
         if adapts is not None and "base" in self.policy_overrides:
             raise ValueError("VLATrainConfig.policy_overrides: 'base' is set from --pretrained, not given")
         object.__setattr__(self, "data", str(self.data))
-        if self.pretrained is not None:
-            object.__setattr__(self, "pretrained", str(self.pretrained))
+        for f in ("pretrained", "init_from"):
+            if getattr(self, f) is not None:
+                object.__setattr__(self, f, str(getattr(self, f)))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], what: str | None = None) -> VLATrainConfig:
@@ -359,6 +369,8 @@ def prepare(cfg: VLATrainConfig, text: TextEncoder | None = None, policy_config:
         except (TypeError, ValueError) as e:
             raise CheckpointError(str(e)) from e
         return _build(cfg, cls, pcfg, root, text)
+    if cfg.init_from is not None:
+        return _init_from(cfg, cls, root, overrides, fields, text)
     if cls.adapts is not None:
         assert cfg.pretrained is not None  # VLATrainConfig checks it
         base, text = pretrained_folder(cfg.pretrained, cls.adapts, text)
@@ -371,6 +383,35 @@ def prepare(cfg: VLATrainConfig, text: TextEncoder | None = None, policy_config:
     except TypeError as e:
         raise ValueError(f"policy_overrides: {e}") from e
     return _build(cfg, cls, pcfg, root, text)
+
+
+def _init_from(cfg: VLATrainConfig, cls: type[VLAPolicy], root: Path, overrides: dict[str, Any],
+               fields: dict[str, Any], text: TextEncoder | None) -> tuple[DemoDataset, VLAPolicy, dict[str, Any]]:
+    """``prepare`` for full fine-tuning: the policy of run ``cfg.init_from`` (its architecture, EMA weights and
+    statistics) on this run's dataset. ``CheckpointError`` naming the run's config when it is another policy type;
+    ``ValueError`` naming the field when the dataset's widths or an override differ from the run's."""
+    from hyperpolicy.vla.policies.hyperlora.configuration import ADAPTABLE_FIELDS
+
+    rd = RunDir(cfg.init_from)
+    if not rd.path.is_dir():
+        raise CheckpointError(f"--init-from {rd.path}: no such run directory")
+    raw = rd.require_kind(KIND, "a VLA run (--init-from)")
+    if raw.get("policy") != cfg.policy:
+        raise CheckpointError(f"{rd.config_path}: policy is {raw.get('policy')!r}; --init-from needs a run of the "
+                              f"policy being trained ('{cfg.policy}')")
+    source = load_vla_run(rd.path, text=text)
+    pcfg = source.policy.config
+    for f, v in {**fields, **overrides}.items():
+        if not hasattr(pcfg, f):
+            raise ValueError(f"policy_overrides: '{f}' is not a field of {type(pcfg).__name__}")
+        if f not in ADAPTABLE_FIELDS and getattr(pcfg, f) != v:
+            what = "the dataset gives" if f in fields else "policy_overrides sets"
+            raise ValueError(f"policy_config.{f}: {what} {v!r} but the --init-from run {rd.path} has "
+                             f"{getattr(pcfg, f)!r}; fine-tuning keeps that run's architecture and data widths")
+    pcfg = dataclasses.replace(pcfg, **{f: v for f, v in overrides.items() if f in ADAPTABLE_FIELDS})
+    ds, policy, env = _build(cfg, cls, pcfg, root, source.policy.text)
+    policy.load_state_dict(source.policy.state_dict())  # its weights and its normalisation statistics
+    return ds, policy, env
 
 
 def _build(cfg: VLATrainConfig, cls: type[VLAPolicy], pcfg, root: Path, text: TextEncoder | None
