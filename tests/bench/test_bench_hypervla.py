@@ -9,6 +9,7 @@ import pytest
 
 from hyperpolicy.bench.hypervla import METHODS
 from hyperpolicy.cli import main
+from hyperpolicy.envs.manipulation.instructions import instruction
 from vla.vla_data import TINY
 
 SIZE = 16
@@ -55,6 +56,11 @@ def test_it_writes_json_markdown_and_plot_with_every_method(bench):
         c = r["cost"]
         assert c["step_latency_us"] > 0 and c["step_latency_onnx_us"] > 0, c.get("onnx_note")
     assert payload["methods"]["base"]["mean_success_paraphrase"] is None
+    # the task-embedding CNN reads no instruction: no paraphrase evaluation; one embedding row per training task
+    tc = payload["methods"]["task_cnn"]
+    assert tc["mean_success_paraphrase"] is None and "paraphrase_success" not in tc["seeds"]["0"]
+    assert tc["seeds"]["0"]["config"]["policy_config"]["tasks"] == [instruction("reach-v3")]
+    assert "| task | HyperVLA | monolithic VLA (MSE) | base policy alone | task-embedding CNN |" in md
     assert payload["methods"]["hypervla"]["cost"]["generation_latency_us"] > 0
     abl = payload["methods"]["hv_no_image"]
     assert abl["policy"] == "hypervla" and abl["seeds"]["0"]["config"]["policy_config"]["hn_first_image"] is False

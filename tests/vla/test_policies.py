@@ -31,6 +31,8 @@ TINY = {
                  "head_layers": 1, "head_heads": 2, "head_mlp": 32},
     "monolithic": {**TINY_COMMON, "d_model": 16, "layers": 1, "heads": 2, "mlp": 32},
     "base": {**TINY_COMMON, "head_dim": 16, "head_layers": 1, "head_heads": 2, "head_mlp": 32},
+    "task_cnn": {**TINY_COMMON, "task_dim": 8, "hidden": 64, "mlp_layers": 2,
+                 "tasks": ("press the button", "open the door", "close the drawer")},
 }
 NAMES = sorted(TINY)  # the stand-alone policies; the LoRA-adapted ones (a base folder each): test_hyperlora.py
 NO_AUG = {"aug_shift": 0, "aug_brightness": 0.0, "aug_contrast": 0.0, "aug_saturation": 0.0}
@@ -494,3 +496,26 @@ def test_state_observation_needs_the_environment_state_statistics(tiny_text):
                           keys.ACTION: {"mean": torch.zeros(4), "std": torch.ones(4)}})
     with pytest.raises(ValueError, match="obs"):
         make_config("base", "cpu", obs="pixels")
+
+
+# ---- the task-embedding CNN --------------------------------------------------------------------------------------
+
+
+def test_task_cnn_reads_the_task_not_the_instruction_and_names_unknown_tasks():
+    policy = tiny("task_cnn", None, **NO_AUG).eval()
+    assert policy.text is None
+    batch = make_batch(B=2, instructions=["press the button", "open the door"])
+    chunk = policy.predict_action_chunk(batch)
+    # a paraphrased instruction with the canonical task (what DemoDataset batches carry) acts the same
+    para = {**batch, keys.INSTRUCTION: ["push it down", "swing it open"], keys.TASK: ["press the button",
+                                                                                     "open the door"]}
+    assert torch.equal(policy.predict_action_chunk(para), chunk)
+    # the task decides the action: the same frames told another task act differently
+    other = {**batch, keys.INSTRUCTION: ["close the drawer", "close the drawer"]}
+    assert not torch.equal(policy.predict_action_chunk(other), chunk)
+    with pytest.raises(ValueError, match=r"unknown task\(s\) \['push it down'\].*no paraphrase or new task"):
+        policy.predict_action_chunk({**batch, keys.INSTRUCTION: ["push it down", "open the door"]})
+    with pytest.raises(ValueError, match="TaskCNNConfig.tasks: empty"):
+        make_policy("task_cnn", "cpu")
+    with pytest.raises(ValueError, match="duplicates"):
+        make_policy("task_cnn", "cpu", tasks=("a", "a"))

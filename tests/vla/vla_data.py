@@ -22,6 +22,7 @@ TINY = {
                  "head_layers": 1, "head_heads": 2, "head_mlp": 32},
     "monolithic": {**TINY_COMMON, "d_model": 16, "layers": 1, "heads": 2, "mlp": 32},
     "base": {**TINY_COMMON, "head_dim": 16, "head_layers": 1, "head_heads": 2, "head_mlp": 32},
+    "task_cnn": {**TINY_COMMON, "task_dim": 8, "hidden": 32},
 }
 
 

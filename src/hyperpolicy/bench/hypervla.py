@@ -1,4 +1,5 @@
-"""``hyperpolicy bench hypervla``: HyperVLA vs the monolithic VLA vs the base policy alone, closed loop on Meta-World.
+"""``hyperpolicy bench hypervla``: HyperVLA vs the monolithic VLA vs the base policy alone (and the task-embedding
+CNN, the plain BC a user would pick instead), closed loop on Meta-World.
 
 One command, resumable, every step reusing what an earlier invocation finished (issue 11, section 6):
 
@@ -45,7 +46,7 @@ import numpy as np
 from hyperpolicy.bench.common import cached_evaluation, parse_choices
 from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
-METHODS = ("hypervla", "monolithic", "base")
+METHODS = ("hypervla", "monolithic", "base", "task_cnn")
 ABLATIONS: dict[str, tuple[str, dict[str, Any]]] = {
     "hv_no_norm": ("hypervla", {"normalize_context": False}),
     "hv_diffusion": ("hypervla", {"head": "diffusion"}),
@@ -54,6 +55,7 @@ ABLATIONS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 """Ablation variant -> (policy, config fields changed): the issue's four HyperVLA ablations, one seed each."""
 LABELS = {"hypervla": "HyperVLA", "monolithic": "monolithic VLA (MSE)", "base": "base policy alone",
+          "task_cnn": "task-embedding CNN",
           "hv_no_norm": "HyperVLA, no context norm.", "hv_diffusion": "HyperVLA, diffusion head",
           "hv_no_image": "HyperVLA, HN without first image", "hv_frozen_vision": "HyperVLA, frozen vision"}
 PRECISE_TASKS = ("reach-v3", "push-v3", "pick-place-v3", "peg-insert-side-v3")
@@ -401,6 +403,7 @@ def run(args) -> int:
     from hyperpolicy.runs import RunDir
     from hyperpolicy.utils.io import atomic_write_json
     from hyperpolicy.vla.encoders import TextEncoder
+    from hyperpolicy.vla.policies import policy_class
 
     t_start = time.perf_counter()
     machine = start_machine_record()
@@ -442,8 +445,9 @@ def run(args) -> int:
         policy = variant_policy(variant)
         # ---- TRAIN
         text_name = overrides[variant].get("text_encoder", "minilm")
-        text = texts.get(text_name) if policy != "base" else None
-        if policy != "base" and text is None:
+        reads_text = policy_class(policy).uses_text  # base and task_cnn read no instruction
+        text = texts.get(text_name) if reads_text else None
+        if reads_text and text is None:
             text = texts[text_name] = TextEncoder(text_name)
         run_dir = work / "runs" / name
         reused, t0 = RunDir(run_dir).is_complete(), time.perf_counter()
@@ -456,7 +460,7 @@ def run(args) -> int:
         # ---- EVAL
         ev = evaluate(run_dir, args, tasks, work, text)
         para = None
-        if policy != "base" and not args.no_paraphrases and ev_has_paraphrases(run_dir):
+        if reads_text and not args.no_paraphrases and ev_has_paraphrases(run_dir):
             para = evaluate(run_dir, args, tasks, work, text, paraphrases=True)
         # ---- COST (once per variant: the cost does not depend on the seed)
         c = cost(run_dir, work, text, latency=not args.no_latency) if seed == 0 else None
@@ -609,7 +613,7 @@ def markdown(p: dict, variants: list[str], tasks: list[str], name: str = "hyperv
         f"{s['image_size']} px {s['camera']} camera"
     planned = p.get("variants_planned", variants)
     lines = [
-        "# HyperVLA vs the monolithic VLA vs the base policy (Meta-World, closed loop)", "",
+        "# HyperVLA vs the monolithic VLA vs the base policy and a task-embedding CNN (Meta-World, closed loop)", "",
         f"Produced by `{p['command']}` on {p['date']}.", "",
         f"Machine: {machine_markdown(p['machine'])}.", "",
         f"{len(tasks)} tasks, {s['episodes_per_task']} scripted demonstrations per task ({obs}, proprio), "

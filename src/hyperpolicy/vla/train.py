@@ -86,7 +86,8 @@ class VLATrainConfig:
     data: str
     """LeRobot v3.0 dataset directory (e.g. from ``hyperpolicy demos collect``)."""
     policy: str = "hypervla"
-    """VLA policy to train: hypervla, monolithic or base; or hyperlora, mt-lora or st-lora to adapt --pretrained."""
+    """VLA policy to train: hypervla, monolithic, base or task_cnn; or hyperlora, mt-lora or st-lora to adapt
+    --pretrained."""
     pretrained: str | None = None
     """VLA run of the pretrained monolithic VLA that hyperlora / mt-lora / st-lora adapt (its EMA weights at the
     newest checkpoint, frozen; the LoRA adapters and the action head are trained)."""

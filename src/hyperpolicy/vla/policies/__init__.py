@@ -3,6 +3,7 @@
 - ``hypervla/``: HyperVLA (hypernetwork -> per-episode specialist);
 - ``monolithic/``: the Octo-style monolithic VLA;
 - ``base/``: the base policy trained directly (no hypernetwork, no instruction);
+- ``task_cnn/``: plain BC with a learned task embedding (no instruction; the reference row a user would pick);
 - ``hyperlora/``: HyperLoRA and its baselines MT-LoRA and ST-LoRA (LoRA adapters of a frozen pretrained
   monolithic VLA: ``make_config("hyperlora", "cpu", base=DIR)``);
 - ``common.py``: the shared config fields, encoders, normalisation, policy API and checkpoints.
@@ -19,9 +20,11 @@ from hyperpolicy.vla.policies.common import PRESET_NAMES, VLAConfig, VLAPolicy, 
 from hyperpolicy.vla.policies.hyperlora import HyperLoRAPolicy, MTLoRAPolicy, STLoRAPolicy
 from hyperpolicy.vla.policies.hypervla import HyperVLAConfig, HyperVLAPolicy
 from hyperpolicy.vla.policies.monolithic import MonolithicConfig, MonolithicPolicy
+from hyperpolicy.vla.policies.task_cnn import TaskCNNConfig, TaskCNNPolicy
 
 POLICIES: dict[str, type[VLAPolicy]] = {p.name: p for p in (HyperVLAPolicy, MonolithicPolicy, BasePolicy,
-                                                             HyperLoRAPolicy, MTLoRAPolicy, STLoRAPolicy)}
+                                                             TaskCNNPolicy, HyperLoRAPolicy, MTLoRAPolicy,
+                                                             STLoRAPolicy)}
 """Policy name -> class; each class names its config class (``config_class``)."""
 
 
@@ -51,6 +54,7 @@ def load_policy(directory: str | os.PathLike, text_encoder: TextEncoder | None =
 
 
 __all__ = ["POLICIES", "PRESET_NAMES", "BaseConfig", "BasePolicy", "HyperLoRAPolicy", "HyperVLAConfig",
-           "HyperVLAPolicy", "MTLoRAPolicy", "MonolithicConfig", "MonolithicPolicy", "STLoRAPolicy", "VLAConfig",
+           "HyperVLAPolicy", "MTLoRAPolicy", "MonolithicConfig", "MonolithicPolicy", "STLoRAPolicy", "TaskCNNConfig",
+           "TaskCNNPolicy", "VLAConfig",
            "VLAPolicy",
            "load_policy", "make_config", "make_policy", "policy_class"]
