@@ -30,12 +30,12 @@ naming the file and the fields (bench hypervla's rule).
 Evaluation runs in this process by default (``--workers 1``) on one env per task made once for every run (making a
 Meta-World env takes ~4 s on this machine; an episode does not depend on the env's history).
 
-Default scale (NOT measured end to end on this machine; estimated from bench hypervla's figures: 2.2 steps/s for
-the cpu monolithic VLA at batch 64, ~4 s per Meta-World env start, <= 200-step episodes): source collection
-(MT10 x 20, 2 workers) ~3 min and pretraining 2,000 steps ~15 min (or 0 with --source), target collection
-(27 adaptation tasks x 10) ~4 min, 18 adaptation runs (3 methods x K in {1, 5, 10} x 2 seeds) of 300 steps of
-batch 32 ~25-35 min, 41 envs made once (~3 min) and 18 x 41 evaluation episodes (27 adaptation, 9 unseen, 5 source
-tasks, 1 episode each) ~25-50 min: about 1.5-2 h.
+Measured with ``--obs state`` (docs/results/hyperlora_state.md, 2026-12-20, beside three other jobs on 2 cores):
+with ``--source`` reused, the invocation took 45 min: 308 s collecting 27 x 10 target demonstrations, the rest for
+24 adaptation runs (4 methods x K in {1, 5, 10} x 2 seeds, 300 steps of batch 32), each evaluated on 46 tasks. The image default
+(every evaluation step renders a frame) is NOT measured end to end; from bench hypervla's figures (~4 s per
+Meta-World env start, the image monolithic VLA at about 2.2 steps/s at batch 64) it is about 1.5-2 h with a source
+trained here.
 """
 
 from __future__ import annotations
