@@ -47,6 +47,7 @@ TINY = {
     ("collect", "--transitions-per-robot"): "16",
     ("demos collect", "--tasks"): "reach-v3",
     ("demos collect", "--episodes-per-task"): "1",
+    ("bench modumorph", "--steps"): "2048",   # skipped (SKIP), but its budget flag is still checked
 }
 
 # Every command the README runs -> flags appended for a tiny run (budgets whose defaults are long).

@@ -6,8 +6,9 @@ held-out robots of unseen limb-tree shape), kinematics/dynamics variants of the 
 train every method for the same number of steps and seeds; evaluate deterministically on the
 training robots, held-out robots and variants; write JSON + markdown + learning-curve PNG.
 
-The thesis trains on 100 robots for 100M steps per run (GPU). The defaults here (12 robots, ~160k
-steps) fit one hour on a 2-core CPU; the report states that gap next to every number.
+The thesis trains on 100 robots for 100M steps per run (GPU). The defaults here (12 generated robots, ~150k
+steps) fit one hour on a 2-core CPU but teach nothing to walk; the committed results (docs/results/modumorph.md)
+use 12 UNIMAL robots, 524k steps per run and ``--jobs 2`` (105 min). The report states the gap next to every number.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ VARIANT_PARAMS = ("joint_range", "gear")
 
 
 def register(sub) -> None:
-    p = sub.add_parser("modumorph", help="MetaMorph* vs ModuMorph on flat terrain (trains, ~51 min on 2 cores)")
+    p = sub.add_parser("modumorph", help="MetaMorph* vs ModuMorph on flat terrain (trains; the committed run: ~105 min on 2 cores)")
     p.add_argument("--preset", default="cpu", choices=("cpu", "thesis"))
     p.add_argument("--json", required=True, help="where to write the figures")
     p.add_argument("--work", default="runs/bench_modumorph", help="runs and robot sets (default %(default)s)")
@@ -238,8 +239,9 @@ def _markdown(p: dict, methods: list[str]) -> str:
         r = p["summary"][m]
         n = s.get("seeds_per_method", {}).get(m, s["seeds"])
         label = f"{LABELS[m]}{' (1 seed)' if n == 1 and s['seeds'] > 1 else ''}"
-        lines.append(f"| {label} | {fmt(r['train'])} | {fmt(r['test'])} | {fmt(r['variants_joint_range'])} | "
-                     f"{fmt(r['variants_gear'])} |")
+        f = fmt if n > 1 else (lambda ms: f"{ms[0]:.1f}")  # noqa: E731 - one seed: no spread to show
+        lines.append(f"| {label} | {f(r['train'])} | {f(r['test'])} | {f(r['variants_joint_range'])} | "
+                     f"{f(r['variants_gear'])} |")
     if p["sr_mlp_summary"]:
         names = ", ".join(f"`{n}`" for n in p["results"]["sr_mlp"])
         lines += ["", f"SR-fair reference on {len(p['results']['sr_mlp'])} training robots ({names}), "
@@ -247,6 +249,9 @@ def _markdown(p: dict, methods: list[str]) -> str:
                   "| method | return on these robots |", "| --- | ---: |",
                   f"| SR-fair MLP (3x256) | {fmt(p['sr_mlp_summary'])} |"]
         for m in methods:
-            lines.append(f"| {LABELS[m]} (multi-robot) | {fmt(p['summary'][m]['sr_robots'])} |")
+            n = s.get("seeds_per_method", {}).get(m, s["seeds"])
+            sr = p["summary"][m]["sr_robots"]
+            lines.append(f"| {LABELS[m]} (multi-robot{', 1 seed' if n == 1 and s['seeds'] > 1 else ''}) | "
+                         f"{fmt(sr) if n > 1 else f'{sr[0]:.1f}'} |")
     lines += ["", "![learning curves](modumorph_curves.png)", ""]
     return "\n".join(lines) + "\n"
