@@ -36,7 +36,8 @@ VARIANT_PARAMS = ("joint_range", "gear")
 
 
 def register(sub) -> None:
-    p = sub.add_parser("modumorph", help="MetaMorph* vs ModuMorph on flat terrain (trains; the committed run: ~105 min on 2 cores)")
+    p = sub.add_parser("modumorph", help="MetaMorph* vs ModuMorph on flat terrain (trains; the committed run: "
+                                         "~105 min on 2 cores)")
     p.add_argument("--preset", default="cpu", choices=("cpu", "thesis"))
     p.add_argument("--json", required=True, help="where to write the figures")
     p.add_argument("--work", default="runs/bench_modumorph", help="runs and robot sets (default %(default)s)")
