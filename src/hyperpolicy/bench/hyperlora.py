@@ -33,9 +33,9 @@ Meta-World env takes ~4 s on this machine; an episode does not depend on the env
 Measured with ``--obs state`` (docs/results/hyperlora_state.md, 2026-12-20, beside three other jobs on 2 cores):
 with ``--source`` reused, the invocation took 45 min: 308 s collecting 27 x 10 target demonstrations, the rest for
 24 adaptation runs (4 methods x K in {1, 5, 10} x 2 seeds, 300 steps of batch 32), each evaluated on 46 tasks.
-The image default (every evaluation step renders a frame) is NOT measured end to end; from bench hypervla's figures (~4 s per
-Meta-World env start, the image monolithic VLA at about 2.2 steps/s at batch 64) it is about 1.5-2 h with a source
-trained here.
+The image default (every evaluation step renders a frame) is NOT measured end to end; from bench hypervla's
+figures (~4 s per Meta-World env start, the image monolithic VLA at about 2.2 steps/s at batch 64) it is about
+1.5-2 h with a source trained here.
 """
 
 from __future__ import annotations
