@@ -218,6 +218,7 @@ def _ablation_seeds(s: dict) -> str:
 def _markdown(p: dict, methods: list[str]) -> str:
     s = p["settings"]
     fmt = lambda ms: f"{ms[0]:.1f} ± {ms[1]:.1f}" if ms else "–"  # noqa: E731
+    cell = lambda ms, n: fmt(ms) if n > 1 else f"{ms[0]:.1f}"  # noqa: E731 - one seed: no spread to show
     lines = [
         "# ModuMorph vs MetaMorph* (flat terrain)", "",
         f"Produced by `{p['command']}` on {p['date']}; total {p['total_minutes']:.0f} min.", "",
@@ -240,9 +241,8 @@ def _markdown(p: dict, methods: list[str]) -> str:
         r = p["summary"][m]
         n = s.get("seeds_per_method", {}).get(m, s["seeds"])
         label = f"{LABELS[m]}{' (1 seed)' if n == 1 and s['seeds'] > 1 else ''}"
-        f = fmt if n > 1 else (lambda ms: f"{ms[0]:.1f}")  # noqa: E731 - one seed: no spread to show
-        lines.append(f"| {label} | {f(r['train'])} | {f(r['test'])} | {f(r['variants_joint_range'])} | "
-                     f"{f(r['variants_gear'])} |")
+        lines.append(f"| {label} | {cell(r['train'], n)} | {cell(r['test'], n)} | "
+                     f"{cell(r['variants_joint_range'], n)} | {cell(r['variants_gear'], n)} |")
     if p["sr_mlp_summary"]:
         names = ", ".join(f"`{n}`" for n in p["results"]["sr_mlp"])
         lines += ["", f"SR-fair reference on {len(p['results']['sr_mlp'])} training robots ({names}), "
@@ -253,6 +253,6 @@ def _markdown(p: dict, methods: list[str]) -> str:
             n = s.get("seeds_per_method", {}).get(m, s["seeds"])
             sr = p["summary"][m]["sr_robots"]
             lines.append(f"| {LABELS[m]} (multi-robot{', 1 seed' if n == 1 and s['seeds'] > 1 else ''}) | "
-                         f"{fmt(sr) if n > 1 else f'{sr[0]:.1f}'} |")
+                         f"{cell(sr, n)} |")
     lines += ["", "![learning curves](modumorph_curves.png)", ""]
     return "\n".join(lines) + "\n"

@@ -328,19 +328,26 @@ def load_ema(ema_module: torch.nn.Module, extra: dict[str, torch.Tensor], source
 # ---------------------------------------------------------------------------------------------- the loop
 
 
+def vla_run_of(run: str | Path, policy: str, flag: str) -> RunDir:
+    """The run directory ``run`` named by ``flag``, checked to be a VLA run of ``policy``; else a
+    ``CheckpointError`` naming the folder, or its ``config.json`` and field."""
+    rd = RunDir(run)
+    if not rd.path.is_dir():
+        raise CheckpointError(f"{flag} {rd.path}: no such run directory")
+    raw = rd.require_kind(KIND, f"a VLA run ({flag} needs a '{policy}' VLA run)")
+    if raw.get("policy") != policy:
+        raise CheckpointError(f"{rd.config_path}: policy is {raw.get('policy')!r}; {flag} needs a run of a "
+                              f"'{policy}' VLA (hyperpolicy vla train --policy {policy})")
+    return rd
+
+
 def pretrained_folder(run: str | Path, kind: str, text: TextEncoder | None = None
                       ) -> tuple[Path, TextEncoder | None]:
     """The ``save_pretrained`` folder of the EMA policy that VLA run ``run`` holds at its newest intact checkpoint:
     ``RUN/pretrained/<checkpoint>/``, exported once (atomically) and then reused. ``CheckpointError`` naming the
     file and field when ``run`` is not a run of a ``kind`` VLA or has no checkpoint; nothing is written then.
     Returns (the folder, the text encoder the pretrained policy loaded, for reuse)."""
-    rd = RunDir(run)
-    if not rd.path.is_dir():
-        raise CheckpointError(f"--pretrained {rd.path}: no such run directory")
-    raw = rd.require_kind(KIND, f"a VLA run (--pretrained needs a '{kind}' VLA run)")
-    if raw.get("policy") != kind:
-        raise CheckpointError(f"{rd.config_path}: policy is {raw.get('policy')!r}; --pretrained needs a run of a "
-                              f"'{kind}' VLA (hyperpolicy vla train --policy {kind})")
+    rd = vla_run_of(run, kind, "--pretrained")
     source = load_vla_run(rd.path, text=text)
     folder = rd.pretrained_path(source.info["checkpoint"])
     if dist_info()[0] == 0 and not folder.is_dir():
@@ -393,13 +400,7 @@ def _init_from(cfg: VLATrainConfig, cls: type[VLAPolicy], root: Path, overrides:
     ``ValueError`` naming the field when the dataset's widths or an override differ from the run's."""
     from hyperpolicy.vla.policies.hyperlora.configuration import ADAPTABLE_FIELDS
 
-    rd = RunDir(cfg.init_from)
-    if not rd.path.is_dir():
-        raise CheckpointError(f"--init-from {rd.path}: no such run directory")
-    raw = rd.require_kind(KIND, "a VLA run (--init-from)")
-    if raw.get("policy") != cfg.policy:
-        raise CheckpointError(f"{rd.config_path}: policy is {raw.get('policy')!r}; --init-from needs a run of the "
-                              f"policy being trained ('{cfg.policy}')")
+    rd = vla_run_of(cfg.init_from, cfg.policy, "--init-from")  # a run of the policy being trained
     source = load_vla_run(rd.path, text=text)
     pcfg = source.policy.config
     for f, v in {**fields, **overrides}.items():

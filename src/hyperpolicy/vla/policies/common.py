@@ -185,6 +185,15 @@ def instructions_of(batch: Batch) -> list[str]:
     return [value] if isinstance(value, str) else list(value)
 
 
+def tasks_of(batch: Batch) -> list[str]:
+    """The batch's canonical tasks (``task``, else its ``instruction``) as a list of strings: what the policies
+    that look a task up by name (ST-LoRA's adapters, the task-embedding CNN's rows) key on."""
+    task = batch.get(keys.TASK)
+    if task is None:
+        return instructions_of(batch)
+    return [task] if isinstance(task, str) else list(task)
+
+
 class VLAPolicy(nn.Module):
     """Base of the VLA policies: vision encoder, augmentation, normalisation, action queue, checkpoints.
 

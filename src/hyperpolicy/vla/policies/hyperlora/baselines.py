@@ -10,10 +10,9 @@ from typing import Any
 import torch
 from torch import nn
 
-from hyperpolicy import keys
 from hyperpolicy.nn import ParamSpec
 from hyperpolicy.vla.encoders import TextEncoder
-from hyperpolicy.vla.policies.common import Batch, instructions_of
+from hyperpolicy.vla.policies.common import Batch, tasks_of
 from hyperpolicy.vla.policies.hyperlora.adapted import AdaptedVLA, Adapters
 from hyperpolicy.vla.policies.hyperlora.configuration import MTLoRAConfig, STLoRAConfig
 
@@ -83,14 +82,8 @@ class STLoRAPolicy(AdaptedVLA):
             raise ValueError(f"ST-LoRA: no adapter for task(s) {unknown}; its tasks are {list(self.task_ids)}")
         return torch.tensor([self.task_ids[t] for t in tasks], dtype=torch.long, device=self.state_mean.device)
 
-    def tasks_of(self, batch: Batch) -> list[str]:
-        task = batch.get(keys.TASK)
-        if task is None:
-            return instructions_of(batch)
-        return [task] if isinstance(task, str) else list(task)
-
     def adapters(self, batch: Batch) -> Adapters:
-        idx = self.task_index(self.tasks_of(batch))
+        idx = self.task_index(tasks_of(batch))
         return {p: (self.lora_A[_key(p)][idx], self.lora_B[_key(p)][idx]) for p in self.targets}  # (B, ...)
 
     def task_adapters(self, instruction: str) -> Adapters:

@@ -23,10 +23,9 @@ from typing import Any
 import torch
 from torch import nn
 
-from hyperpolicy import keys
 from hyperpolicy.nn import DirectParams
 from hyperpolicy.vla.encoders import TextEncoder
-from hyperpolicy.vla.policies.common import PRESET_NAMES, Batch, VLAConfig, VLAPolicy, instructions_of
+from hyperpolicy.vla.policies.common import PRESET_NAMES, Batch, VLAConfig, VLAPolicy, tasks_of
 
 
 @dataclass(frozen=True)
@@ -86,8 +85,7 @@ class TaskCNNPolicy(VLAPolicy):
 
     def task_index(self, batch: Batch) -> torch.Tensor:
         """(B,) row of each sample's task (``task``, else ``instruction``); ``ValueError`` naming an unknown one."""
-        task = batch.get(keys.TASK)
-        names = instructions_of(batch) if task is None else ([task] if isinstance(task, str) else list(task))
+        names = tasks_of(batch)
         unknown = sorted({t for t in names if t not in self.task_ids})
         if unknown:
             raise ValueError(f"task_cnn: unknown task(s) {unknown}: it knows only its training tasks "
