@@ -200,3 +200,13 @@ def test_bench_modumorph_jobs_and_ablation_seeds(tmp_path):
     js1 = tmp_path / "mm1.json"
     assert main([*base, "--json", str(js1)]) == 0
     assert json.loads(js1.read_text())["results"] == p["results"]
+
+
+@pytest.mark.parametrize("flag", ["--jobs", "--ablation-seeds", "--seeds"])
+def test_bench_modumorph_refuses_counts_below_one(flag, tmp_path, capsys):
+    argv = ["bench", "modumorph", "--json", str(tmp_path / "mm.json"), "--work", str(tmp_path / "w"),
+            "--docs", str(tmp_path / "d"), flag, "0"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"{flag} must be >= 1, got 0" in err and "Traceback" not in err
+    assert not (tmp_path / "w").exists() and not (tmp_path / "mm.json").exists()

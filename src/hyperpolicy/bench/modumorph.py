@@ -150,6 +150,10 @@ def run(args) -> int:
     machine = start_machine_record()
     work, docs = Path(args.work), Path(args.docs)
     methods = parse_choices(args.methods, sorted(METHODS), "--methods")
+    for flag, value in (("--seeds", args.seeds), ("--ablation-seeds", args.ablation_seeds), ("--jobs", args.jobs),
+                        ("--steps", args.steps)):
+        if value is not None and value < 1:
+            raise ValueError(f"{flag} must be >= 1, got {value}")
     sets = _robot_sets(work, args.train_robots, args.test_robots, args.robots)
     eval_sets = ["train", "test", *[f"variants_{p}" for p in VARIANT_PARAMS]]
     results: dict = {"methods": {}, "sr_mlp": {}}
