@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from hyperpolicy.bench.hypervla import METHODS
+from hyperpolicy.bench.hypervla import METHODS, add_train_seconds
 from hyperpolicy.cli import main
 from hyperpolicy.envs.manipulation.instructions import instruction
 from vla.vla_data import TINY
@@ -166,3 +166,13 @@ def test_an_interrupted_run_is_resumed_to_its_budget(bench, tmp_path, capsys):
     _, seconds = train_or_resume("base", data, overrides, 0, args, tmp_path / "base", None)
     assert "resuming at step 1" in capsys.readouterr().out and seconds > 0
     assert RunDir(tmp_path / "base").is_complete() and RunDir(tmp_path / "base").last_state()["step"] == 3
+
+
+def test_training_times_of_two_invocations_on_one_work_folder_add_up(tmp_path):
+    # two invocations with other --methods share WORK/train_seconds.json: each re-reads it before adding its run,
+    # so neither drops the other's entries, and a resumed run's seconds add to its earlier ones
+    path = tmp_path / "train_seconds.json"
+    assert add_train_seconds(path, "hypervla_s0", 10.0) == {"hypervla_s0": 10.0}
+    path.write_text(json.dumps({**json.loads(path.read_text()), "monolithic_s0": 7.0}))  # the other invocation
+    assert add_train_seconds(path, "hypervla_s0", 2.5) == {"hypervla_s0": 12.5, "monolithic_s0": 7.0}
+    assert json.loads(path.read_text()) == {"hypervla_s0": 12.5, "monolithic_s0": 7.0}

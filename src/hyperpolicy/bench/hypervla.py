@@ -328,6 +328,18 @@ TRIVIAL = ("zero", "random")
 """Trivial policies evaluated on the same layouts: the zero action, and uniform random actions in [-1, 1]."""
 
 
+def add_train_seconds(path: Path, name: str, seconds: float) -> dict[str, float]:
+    """Add ``seconds`` to run ``name``'s training time in ``path`` (JSON, written atomically) and return the file's
+    timings. The file is re-read here, not at start, so invocations with other ``--methods`` on the same WORK
+    (one per core) keep each other's runs."""
+    from hyperpolicy.utils.io import atomic_write_json
+
+    timings = json.loads(path.read_text()) if path.exists() else {}
+    timings[name] = timings.get(name, 0.0) + seconds
+    atomic_write_json(path, timings)
+    return timings
+
+
 def trivial_baselines(args, tasks: tuple[str, ...], work: Path, max_episode_steps: int) -> dict[str, Any]:
     """Success per task of the zero action and of uniform random actions on the evaluation layouts (the env's state
     only, no camera), cached in WORK/eval/trivial.json: what a policy that learned nothing reaches."""
@@ -401,7 +413,6 @@ def cost(run_dir: Path, work: Path, text, latency: bool) -> dict[str, Any]:
 def run(args) -> int:
     from hyperpolicy.envs.manipulation.metaworld_env import resolve_tasks
     from hyperpolicy.runs import RunDir
-    from hyperpolicy.utils.io import atomic_write_json
     from hyperpolicy.vla.encoders import TextEncoder
     from hyperpolicy.vla.policies import policy_class
 
@@ -455,8 +466,7 @@ def run(args) -> int:
             train_or_resume(policy, data, overrides[variant], seed, args, run_dir, text)
         finally:  # an interrupted call's training time counts too (the run resumes from its checkpoint)
             if not reused:
-                timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
-                atomic_write_json(timings_path, timings)
+                timings = add_train_seconds(timings_path, name, time.perf_counter() - t0)
         # ---- EVAL
         ev = evaluate(run_dir, args, tasks, work, text)
         para = None
