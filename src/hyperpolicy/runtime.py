@@ -1,4 +1,5 @@
-"""Run an exported HyperDistill specialist with numpy only (no torch, no hyperpolicy training code).
+"""Run exported specialists without torch: a HyperDistill specialist with numpy only (:class:`Specialist`), and
+a HyperVLA episode specialist with onnxruntime and numpy (:class:`VLASpecialist`).
 
 A specialist (``hyperpolicy export --format npz``) is the base MLP that the hypernetwork generated
 once for one robot, plus the teacher's observation normaliser and the map between MuJoCo joints /
@@ -239,3 +240,84 @@ class Specialist:
         f += sum(2 * a[f"h{k}_weight"].size for k in range(len(self.hidden) - 1))
         f += sum(2 * a[f"hm{i}_weight"].size for i in range(self.heightmap_layers))
         return int(f)
+
+
+VLA_FORMAT = "hyperpolicy-vla-specialist"
+
+
+class VLASpecialist:
+    """A HyperVLA episode specialist written by ``hyperpolicy vla export`` (one ONNX file), run with onnxruntime.
+
+    >>> pi = VLASpecialist.load("reach.onnx")           # onnxruntime + numpy; no torch, no text encoder
+    >>> pi.matches_first_frame(obs[image_key])          # the frame the hypernetwork read (sha256 in the metadata)
+    >>> chunk = pi(obs[image_key], obs["observation.state"])   # (K, A) actions in env units
+    >>> action = chunk[0]                               # the evaluation's 'first' mode: re-predict every step
+
+    ``meta`` holds the export's metadata: instruction, env settings (camera, image size, episode limit), chunk
+    size, ``n_action_steps`` and the measured difference to the torch specialist."""
+
+    def __init__(self, session, meta: dict, source: str = "<memory>"):
+        self.session, self.meta, self.source = session, meta, source
+        if meta.get("format") != VLA_FORMAT:
+            raise SpecialistError(f"{source}: field 'format' is {meta.get('format')!r}, expected {VLA_FORMAT!r}")
+        try:
+            self.input_shapes = {k: tuple(int(d) for d in v) for k, v in meta["inputs"].items()}
+            self.input_dtypes = {k: np.dtype(v) for k, v in meta["input_dtypes"].items()}
+            self.observation_name = "image" if meta["obs"] == "image" else "env_state"
+        except (KeyError, TypeError, ValueError) as e:
+            raise SpecialistError(f"{source}: metadata field missing or invalid: {e}") from e
+        graph_inputs = {i.name for i in session.get_inputs()}
+        if graph_inputs != set(self.input_shapes):
+            raise SpecialistError(f"{source}: the graph's inputs {sorted(graph_inputs)} do not match the metadata's "
+                                  f"{sorted(self.input_shapes)}")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, threads: int = 1) -> VLASpecialist:
+        import onnxruntime as ort
+
+        path = os.fspath(path)
+        if not os.path.isfile(path):
+            raise SpecialistError(f"{path}: no such file")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        try:
+            session = ort.InferenceSession(path, opts, providers=["CPUExecutionProvider"])
+        except Exception as e:  # onnxruntime raises its own types (InvalidProtobuf, Fail, ...) for bad files
+            raise SpecialistError(f"{path}: not a readable ONNX model ({str(e).splitlines()[0][:200]})") from e
+        raw = session.get_modelmeta().custom_metadata_map.get("hyperpolicy")
+        if raw is None:
+            raise SpecialistError(f"{path}: no 'hyperpolicy' metadata: not written by `hyperpolicy vla export`")
+        try:
+            meta = json.loads(raw)
+        except json.JSONDecodeError as e:
+            raise SpecialistError(f"{path}: metadata 'hyperpolicy' is not JSON ({e})") from e
+        return cls(session, meta, path)
+
+    @property
+    def instruction(self) -> str:
+        return str(self.meta["instruction"])
+
+    def matches_first_frame(self, observation: np.ndarray) -> bool:
+        """Whether ``observation`` is the first frame the hypernetwork generated this specialist from."""
+        import hashlib
+
+        arr = np.ascontiguousarray(observation, dtype=self.input_dtypes[self.observation_name])
+        return hashlib.sha256(arr.tobytes()).hexdigest() == self.meta.get("first_frame_sha256")
+
+    def _input(self, name: str, x) -> np.ndarray:
+        arr = np.asarray(x)
+        if arr.shape != self.input_shapes[name]:
+            raise SpecialistError(f"{self.source}: input '{name}' must have shape {self.input_shapes[name]}, got "
+                                  f"{arr.shape}")
+        if self.input_dtypes[name] == np.uint8 and arr.dtype != np.uint8:
+            raise SpecialistError(f"{self.source}: input '{name}' must be uint8 pixels, got {arr.dtype}")
+        arr = np.ascontiguousarray(arr, dtype=self.input_dtypes[name])
+        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            raise SpecialistError(f"{self.source}: input '{name}' holds NaN or infinite values")
+        return arr
+
+    def __call__(self, observation: np.ndarray, state: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 frame (or (E,) env state) and (S,) raw proprio -> (K, A) actions in env units."""
+        feed = {self.observation_name: self._input(self.observation_name, observation),
+                "state": self._input("state", state)}
+        return self.session.run(None, feed)[0]

@@ -127,13 +127,18 @@ def _job(job, sets: dict[str, list[str]], args, threads: int | None) -> tuple[di
 
 def _run_jobs(jobs: list, sets: dict[str, list[str]], args) -> list:
     """Every job's result in job order; ``--jobs N`` runs N of them at a time in spawned processes with one torch
-    thread each (N processes x 1 thread keeps N cores busy without oversubscribing them)."""
+    thread each (N processes x 1 thread keeps N cores busy without oversubscribing them). The workers end with this
+    process, however it ends (``die_with_parent``): killing the bench leaves no training runs behind."""
     if args.jobs <= 1:
         return [_job(j, sets, args, None) for j in jobs]
     import multiprocessing as mp
+    import os
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn")) as pool:
+    from hyperpolicy.utils.procs import die_with_parent
+
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=mp.get_context("spawn"), initializer=die_with_parent,
+                             initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(_job, j, sets, args, 1) for j in jobs]
         return [f.result() for f in futures]
 

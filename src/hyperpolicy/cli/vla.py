@@ -6,6 +6,7 @@ LoRA adaptation of a pretrained monolithic VLA: HyperLoRA, MT-LoRA, ST-LoRA).
     torchrun --nproc_per_node=2 -m hyperpolicy vla train ...           (DDP, gloo on CPU)
     hyperpolicy vla train --out RUN --resume [--steps N]               (continue; --steps extends the run)
     hyperpolicy vla eval --run RUN --tasks mt10 --episodes-per-task 5 --json OUT [--seed 1000] [--workers W]
+    hyperpolicy vla export --run RUN --instruction "..." --image first.png --format onnx --out SPECIALIST.onnx
 """
 
 from __future__ import annotations
@@ -70,6 +71,24 @@ def register(subparsers) -> None:
     e.add_argument("--json", default=None, metavar="OUT", help="write the results here")
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=eval_cmd, eval_flags=eval_flags)
+
+    x = sub.add_parser("export", help="one episode's HyperVLA specialist (vision encoder + generated head) as one "
+                                      "ONNX file that runs under onnxruntime without torch",
+                       description="Calls the hypernetwork once on --instruction and the episode's first frame "
+                                   "(--image) and writes the specialist it generated, with the shared vision encoder "
+                                   "and the normalisation, as one ONNX graph: (image (H, W, 3) uint8, state (S,)) -> "
+                                   "actions (K, A). The file is written only after onnxruntime reproduced torch's "
+                                   "actions on the first frame. Run it with hyperpolicy.runtime.VLASpecialist "
+                                   "(examples/run_vla_specialist.py drives a Meta-World episode).")
+    x.add_argument("--run", required=True, help="HyperVLA run directory (hyperpolicy vla train --policy hypervla)")
+    x.add_argument("--instruction", required=True, help="the episode's instruction (any sentence)")
+    x.add_argument("--image", required=True, metavar="FIRST_FRAME",
+                   help="the episode's first frame: PNG/JPEG (RGB, the run's image size) or .npy (H, W, 3) uint8; "
+                        "for an obs 'state' run, a .npy of the environment state")
+    x.add_argument("--format", default="onnx", choices=["onnx"], help="output format (default %(default)s)")
+    x.add_argument("--out", required=True, metavar="FILE.onnx", help="the specialist file to write")
+    x.add_argument("--checkpoint", default=None, help="checkpoint name in RUN/checkpoints (default: newest intact)")
+    x.set_defaults(func=export_cmd)
 
 
 def train_config(args):
@@ -209,4 +228,30 @@ def eval_cmd(args) -> int:
           f"seed {res['seed']}, action {res['action_mode']}, {res['seconds']:.0f} s)")
     if args.json:
         atomic_write_json(args.json, res)
+    return 0
+
+
+def export_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_output_file
+    from hyperpolicy.runs.layout import RunDir
+    from hyperpolicy.vla.export import ExportError, check_exportable, export_specialist, read_first_frame
+    from hyperpolicy.vla.train import load_vla_run
+
+    check_output_file(args.out, "--out")
+    if not args.instruction.strip():
+        raise CLIError("--instruction: expected a non-empty sentence")
+    if not RunDir(args.run).exists():
+        raise CLIError(f"--run {args.run}: holds no run (no config.json)")
+    run = load_vla_run(args.run, args.checkpoint)
+    try:
+        check_exportable(run)
+        pc = run.policy.config
+        frame = read_first_frame(args.image, getattr(pc, "obs", "image"), int(pc.image_size),
+                                 int(getattr(pc, "env_state_dim", 0)))
+        meta = export_specialist(run, args.instruction, frame, args.out, args.format)
+    except ExportError as e:
+        raise CLIError(str(e)) from e
+    print(f"specialist written to {args.out}: {meta['generated_params']:,} generated parameters + the vision "
+          f"encoder, step {meta['step']}, {meta['chunk_size']} actions per call; onnxruntime vs torch on the first "
+          f"frame: max |diff| {meta['max_abs_diff_vs_torch']:.2g}")
     return 0

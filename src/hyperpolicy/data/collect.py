@@ -231,11 +231,14 @@ def task_attempts(config: CollectConfig, task: str, first_attempt: int, missing:
             attempt += 1
 
 
-def _collect_worker(config: CollectConfig, jobs: list[tuple[str, int, int, int]], queue) -> None:
+def _collect_worker(config: CollectConfig, jobs: list[tuple[str, int, int, int]], queue, parent_pid: int) -> None:
     """Entry point of one spawned collection worker: run its tasks' attempts in order and put every record on
-    ``queue`` (then ("done", task)); an exception is sent with its traceback."""
+    ``queue`` (then ("done", task)); an exception is sent with its traceback. It ends with its parent."""
     import traceback
 
+    from hyperpolicy.utils.procs import die_with_parent
+
+    die_with_parent(parent_pid)
     try:
         for task, first, missing, budget in jobs:
             for rec in task_attempts(config, task, first, missing, budget):
@@ -251,11 +254,12 @@ class _Workers:
 
     def __init__(self, config: CollectConfig, jobs: list[tuple[str, int, int, int]], workers: int):
         import multiprocessing as mp
+        import os
 
         ctx = mp.get_context("spawn")  # fork is unsafe with GL contexts
         self.owner = {job[0]: j % workers for j, job in enumerate(jobs)}
         self.queues = [ctx.Queue() for _ in range(workers)]
-        self.procs = [ctx.Process(target=_collect_worker, args=(config, jobs[w::workers], self.queues[w]),
+        self.procs = [ctx.Process(target=_collect_worker, args=(config, jobs[w::workers], self.queues[w], os.getpid()),
                                   daemon=True) for w in range(workers)]
         for p in self.procs:
             p.start()

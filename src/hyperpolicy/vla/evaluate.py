@@ -247,8 +247,12 @@ def _run_items(run: Run, cfg: VLAEvalConfig, items: list[dict[str, Any]], report
             env.close()
 
 
-def _worker(run_path: str, cfg: VLAEvalConfig, items: list[dict[str, Any]], queue) -> None:
-    """Entry point of one spawned env worker: load the run once, run its share, put each result on ``queue``."""
+def _worker(run_path: str, cfg: VLAEvalConfig, items: list[dict[str, Any]], queue, parent_pid: int) -> None:
+    """Entry point of one spawned env worker: load the run once, run its share, put each result on ``queue``. It
+    ends with its parent."""
+    from hyperpolicy.utils.procs import die_with_parent
+
+    die_with_parent(parent_pid)
     torch.set_num_threads(1)
     try:
         from hyperpolicy.vla.train import load_vla_run
@@ -268,7 +272,8 @@ def _run_parallel(run_path: str, cfg: VLAEvalConfig, items: list[dict[str, Any]]
     queue = ctx.Queue()
     # contiguous shares: a worker keeps one env while its items stay on one task
     shares = np.array_split(np.arange(len(items)), workers)
-    procs = [ctx.Process(target=_worker, args=(run_path, cfg, [items[i] for i in share], queue), daemon=True)
+    procs = [ctx.Process(target=_worker, args=(run_path, cfg, [items[i] for i in share], queue, os.getpid()),
+                         daemon=True)
              for share in shares]
     for p in procs:
         p.start()
