@@ -115,6 +115,31 @@ def test_cli_eval_runs_two_env_workers_and_writes_json(require_gl, runs, tmp_pat
     assert re.search(r"^mean +success 0\.\d\d", capsys.readouterr().out, re.M)
 
 
+def test_rollout_gif_records_the_evaluations_first_episodes(require_gl, runs, tmp_path, capsys):
+    from hyperpolicy.vla.evaluate import rollout_frames
+
+    run = load_vla_run(runs["hypervla"])
+    cfg = VLAEvalConfig(tasks=",".join(TASKS), episodes_per_task=1, workers=1, max_episode_steps=9, progress=False)
+    frames, episodes = rollout_frames(run, cfg, stride=4, scale=2)
+    res = evaluate_vla(runs["hypervla"], cfg, run=run)
+    for ep, task in zip(episodes, TASKS, strict=True):  # the same episodes as the evaluation's episode 0
+        assert ep["task"] == task and ep["length"] == res["tasks"][task]["mean_length"]
+        assert int(ep["success"]) == res["tasks"][task]["successes"][0]
+    longest = max(e["length"] for e in episodes)  # frames 0..length, every 4th, plus the last
+    assert frames.dtype == np.uint8 and frames.shape == (longest // 4 + 1 + (longest % 4 > 0), 32, 64, 3)
+    rim = frames[-1, 0, 1] if not episodes[0]["success"] else None
+    assert rim is None or tuple(rim) == (220, 40, 40)  # an episode without success ends framed red
+    gif = tmp_path / "eval.gif"
+    argv = ["vla", "eval", "--run", str(runs["hypervla"]), "--tasks", ",".join(TASKS), "--episodes-per-task", "1",
+            "--workers", "1", "--max-episode-steps", "9", "--gif", str(gif), "--no-progress"]
+    assert main(argv) == 0 and "rollout GIF written to" in capsys.readouterr().out
+    import imageio.v3 as iio
+
+    assert iio.imread(gif, index=None).shape[1:3] == (32, 64)
+    assert main([*argv[:-3], "--gif", str(tmp_path / "eval.png")]) == 2
+    assert "expected a .gif file name" in capsys.readouterr().err
+
+
 def test_paraphrases_and_user_instructions(require_gl, runs, tmp_path):
     run = load_vla_run(runs["base"])
     res = evaluate_vla(runs["base"], VLAEvalConfig(tasks="reach-v3", episodes_per_task=2, workers=1,

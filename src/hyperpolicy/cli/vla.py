@@ -69,6 +69,9 @@ def register(subparsers) -> None:
     e.add_argument("--instructions", default=None, metavar="FILE.json",
                    help="JSON object task -> instruction: evaluate with these sentences instead of the canonical ones")
     e.add_argument("--json", default=None, metavar="OUT", help="write the results here")
+    e.add_argument("--gif", default=None, metavar="FILE.gif",
+                   help="also record the first episode of every task (the same episodes as the evaluation's first) "
+                        "as one GIF, 5 tasks per row, each tile framed green (success) or red when it ends")
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=eval_cmd, eval_flags=eval_flags)
 
@@ -211,6 +214,9 @@ def eval_cmd(args) -> int:
     from hyperpolicy.vla.evaluate import VLAEvalConfig, evaluate_vla
 
     check_output_file(args.json, "--json")  # before the episodes, not after them
+    check_output_file(args.gif, "--gif")
+    if args.gif and Path(args.gif).suffix.lower() != ".gif":
+        raise CLIError(f"--gif {args.gif}: expected a .gif file name")
     fields = args.eval_flags.values(args)
     if args.instructions:
         fields["instructions"] = read_instructions(args.instructions)
@@ -228,6 +234,15 @@ def eval_cmd(args) -> int:
           f"seed {res['seed']}, action {res['action_mode']}, {res['seconds']:.0f} s)")
     if args.json:
         atomic_write_json(args.json, res)
+    if args.gif:
+        from hyperpolicy.analysis.rollout import write_animation
+        from hyperpolicy.vla.evaluate import rollout_frames
+        from hyperpolicy.vla.train import load_vla_run
+
+        frames, episodes = rollout_frames(load_vla_run(args.run, cfg.checkpoint), cfg)
+        write_animation(frames, args.gif, fps=20.0)  # every 4th step of Meta-World's 80 Hz control: real time
+        print(f"rollout GIF written to {args.gif}: {len(episodes)} episodes, "
+              f"{sum(e['success'] for e in episodes)} successes")
     return 0
 
 

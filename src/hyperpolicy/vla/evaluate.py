@@ -147,8 +147,9 @@ def chunk_predictor(policy, instruction: str, first_frame: torch.Tensor
 
 
 def run_episode(policy, env, instruction: str, reset_seed: int, action_mode: str = "first",
-                ensemble_decay: float = 0.0) -> dict[str, Any]:
-    """One closed-loop episode; stops at the first success or at the env's limit. {success, length}."""
+                ensemble_decay: float = 0.0, frames: list[np.ndarray] | None = None) -> dict[str, Any]:
+    """One closed-loop episode; stops at the first success or at the env's limit. {success, length}. ``frames``:
+    a list that receives every camera frame of the episode (the env must render), the last one included."""
     torch.manual_seed(reset_seed)  # the diffusion head samples: the same episode acts the same way
     policy.reset()
     obs, _ = env.reset(seed=reset_seed)
@@ -166,6 +167,8 @@ def run_episode(policy, env, instruction: str, reset_seed: int, action_mode: str
     queue: deque[np.ndarray] = deque()
     success, length = False, 0
     while True:
+        if frames is not None:
+            frames.append(obs[image_key])
         if action_mode == "ensemble":
             action = ensembler(predict(frame, state))
         elif action_mode == "first":
@@ -182,7 +185,47 @@ def run_episode(policy, env, instruction: str, reset_seed: int, action_mode: str
         if terminated or truncated:
             break
         frame, state = inputs(obs)
+    if frames is not None:
+        frames.append(obs[image_key])
     return {"success": success, "length": length}
+
+
+GIF_COLUMNS = 5
+
+
+def rollout_frames(run: Run, cfg: VLAEvalConfig, stride: int = 4, scale: int = 2) -> tuple[np.ndarray, list[dict]]:
+    """The evaluation's first episode of every task in ``cfg`` (same layout seed, instruction and action mode, so
+    the same episode as episode 0 of :func:`evaluate_vla`), recorded in this process and tiled 5 tasks per row:
+    frames (T, rows * H * scale, cols * W * scale, 3) uint8, every ``stride``-th control step. A finished
+    episode's tile keeps its last frame, framed green (success) or red. Also returns each episode's result."""
+    from hyperpolicy.envs.manipulation.metaworld_env import MetaWorldEnv
+
+    items = [i for i in _work_items(cfg) if i["episode"] == 0]
+    clips, results = [], []
+    for item in items:
+        env_cfg = dataclasses.replace(env_config(run, cfg, item["task"]), render=True)
+        frames: list[np.ndarray] = []
+        with MetaWorldEnv(env_cfg) as env:
+            res = run_episode(run.policy, env, item["instruction"], item["reset_seed"], cfg.action_mode,
+                              cfg.ensemble_decay, frames=frames)
+        clip = np.stack(frames[::stride] + ([frames[-1]] if (len(frames) - 1) % stride else []))  # (t, H, W, 3)
+        clips.append(clip.repeat(scale, 1).repeat(scale, 2))
+        results.append({**item, **res})
+    T = max(len(c) for c in clips)
+    h, w = clips[0].shape[1:3]
+    cols = min(GIF_COLUMNS, len(clips))
+    rows = -(-len(clips) // cols)
+    out = np.zeros((T, rows * h, cols * w, 3), np.uint8)
+    for k, (clip, res) in enumerate(zip(clips, results, strict=True)):
+        tile = np.concatenate([clip, np.repeat(clip[-1:], T - len(clip), 0)])  # (T, h, w, 3)
+        tile[len(clip) - 1:, :2], tile[len(clip) - 1:, -2:] = _RIM[res["success"]], _RIM[res["success"]]
+        tile[len(clip) - 1:, :, :2], tile[len(clip) - 1:, :, -2:] = _RIM[res["success"]], _RIM[res["success"]]
+        r, c = divmod(k, cols)
+        out[:, r * h:(r + 1) * h, c * w:(c + 1) * w] = tile
+    return out, results
+
+
+_RIM = {True: np.array([40, 200, 60], np.uint8), False: np.array([220, 40, 40], np.uint8)}
 
 
 # ---------------------------------------------------------------------------------------------- workers
