@@ -192,3 +192,26 @@ def test_the_example_drives_a_metaworld_episode_with_the_exported_specialist(run
     assert r.returncode == 0 and "does not start from the frame" in r.stdout
     r = py("run", str(tmp_path / "missing.onnx"), "--task", "reach-v3")
     assert r.returncode == 2 and "no such file" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_state_observation_specialist_exports_too(tiny_text, tmp_path):
+    from types import SimpleNamespace
+
+    from hyperpolicy.vla.policies import make_policy
+
+    torch.manual_seed(0)
+    policy = make_policy("hypervla", "cpu", text=tiny_text, **{**TINY["hypervla"], "obs": "state", "env_state_dim": 6,
+                                                               "state_tokens": 2, "state_token_dim": 8}).eval()
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(torch.randn_like(p) * 0.05)  # leave Bias-HyperInit's task-independent start
+    run = SimpleNamespace(policy=policy, path=tmp_path, step=0, info={"env": {"camera": "corner", "image_size": 16}})
+    first = np.random.default_rng(0).normal(size=6).astype(np.float32)
+    meta = export_specialist(run, INSTRUCTION, first, tmp_path / "state.onnx")
+    assert meta["obs"] == "state" and meta["inputs"] == {"env_state": [6], "state": [4]}
+    pi = VLASpecialist.load(tmp_path / "state.onnx")
+    env_state, proprio = np.random.default_rng(1).normal(size=(2, 6)).astype(np.float32)
+    specialist = policy.generate(INSTRUCTION, torch.from_numpy(first))
+    want = specialist(torch.from_numpy(env_state)[None], torch.from_numpy(proprio[:4])[None])[0].numpy()
+    np.testing.assert_allclose(pi(env_state, proprio[:4]), want, atol=1e-5, rtol=1e-4)
+    assert pi.matches_first_frame(first)
