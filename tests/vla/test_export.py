@@ -215,3 +215,15 @@ def test_a_state_observation_specialist_exports_too(tiny_text, tmp_path):
     want = specialist(torch.from_numpy(env_state)[None], torch.from_numpy(proprio[:4])[None])[0].numpy()
     np.testing.assert_allclose(pi(env_state, proprio[:4]), want, atol=1e-5, rtol=1e-4)
     assert pi.matches_first_frame(first)
+
+
+def test_lora_runs_are_pointed_to_lora_export(tmp_path):
+    from types import SimpleNamespace
+
+    from hyperpolicy.vla.export import ExportError, check_exportable
+    from hyperpolicy.vla.policies.hyperlora.modeling import HyperLoRAPolicy
+
+    policy = object.__new__(HyperLoRAPolicy)  # only its class is read before the refusal
+    object.__setattr__(policy, "__dict__", {"config": SimpleNamespace(head="mse")})
+    with pytest.raises(ExportError, match="'hyperlora' run adapts a monolithic VLA.*hyperpolicy lora export"):
+        check_exportable(SimpleNamespace(policy=policy, path=tmp_path))

@@ -103,8 +103,12 @@ def check_exportable(run) -> None:
     """Refuse runs that have no per-episode specialist to write, naming the run's config file."""
     policy, cfg = run.policy, run.policy.config
     where = Path(run.path) / "config.json"
-    if not hasattr(policy, "generate"):
-        raise ExportError(f"{where}: a '{type(policy).name}' run has no hypernetwork and generates no specialist; "
+    name = type(policy).name
+    if name in ("hyperlora", "mt-lora", "st-lora"):
+        raise ExportError(f"{where}: a '{name}' run adapts a monolithic VLA with LoRA adapters; write its adapters "
+                          f"with `hyperpolicy lora export` (vla export writes HyperVLA specialists)")
+    if name != "hypervla":
+        raise ExportError(f"{where}: a '{name}' run has no hypernetwork and generates no specialist; "
                           f"vla export writes HyperVLA specialists (policy 'hypervla')")
     if getattr(cfg, "head", "mse") != "mse":
         raise ExportError(f"{where}: head '{cfg.head}': the diffusion head samples noise in a loop, which is not one "
