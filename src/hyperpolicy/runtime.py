@@ -24,6 +24,7 @@ Per control step (n limbs, S = 13 + 2 J state entries per limb, J joint slots pe
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 
@@ -299,8 +300,6 @@ class VLASpecialist:
 
     def matches_first_frame(self, observation: np.ndarray) -> bool:
         """Whether ``observation`` is the first frame the hypernetwork generated this specialist from."""
-        import hashlib
-
         arr = np.ascontiguousarray(observation, dtype=self.input_dtypes[self.observation_name])
         return hashlib.sha256(arr.tobytes()).hexdigest() == self.meta.get("first_frame_sha256")
 

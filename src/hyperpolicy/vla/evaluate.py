@@ -218,8 +218,8 @@ def rollout_frames(run: Run, cfg: VLAEvalConfig, stride: int = 4, scale: int = 2
     out = np.zeros((T, rows * h, cols * w, 3), np.uint8)
     for k, (clip, res) in enumerate(zip(clips, results, strict=True)):
         tile = np.concatenate([clip, np.repeat(clip[-1:], T - len(clip), 0)])  # (T, h, w, 3)
-        tile[len(clip) - 1:, :2], tile[len(clip) - 1:, -2:] = _RIM[res["success"]], _RIM[res["success"]]
-        tile[len(clip) - 1:, :, :2], tile[len(clip) - 1:, :, -2:] = _RIM[res["success"]], _RIM[res["success"]]
+        ended, rim = tile[len(clip) - 1:], _RIM[res["success"]]  # (t_end, h, w, 3) view: frames after the end
+        ended[:, :2] = ended[:, -2:] = ended[:, :, :2] = ended[:, :, -2:] = rim
         r, c = divmod(k, cols)
         out[:, r * h:(r + 1) * h, c * w:(c + 1) * w] = tile
     return out, results
