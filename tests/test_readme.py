@@ -287,9 +287,17 @@ def test_readme_unimal_commands(tmp_path, unimal_dir):
     (tmp_path / "shared" / "unimal").mkdir(parents=True)
     (tmp_path / "shared" / "unimal" / "train").symlink_to(unimal_dir.resolve(), target_is_directory=True)
     env, groups = _run_env(work), _groups()
+    ran = []
     for line in lines:
         argv = shlex.split(line, comments=True)
-        _run(line, tiny_argv(argv, command_key(argv, groups)), work, env)
+        key = command_key(argv, groups)
+        argv = tiny_argv(argv, key)  # the budget flags are checked for every line, SKIP ones included
+        if key in SKIP:  # parsed only, as in test_readme_commands (bench modumorph reads ../shared's robots too)
+            parses(argv[1:])
+            continue
+        _run(line, argv, work, env)
+        ran.append(key)
+    assert ran, "every README line that reads ../shared/ is in SKIP: nothing real runs here"
 
 
 def _git(*args: str) -> subprocess.CompletedProcess:
