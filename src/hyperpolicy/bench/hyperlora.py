@@ -33,9 +33,10 @@ Meta-World env takes ~4 s on this machine; an episode does not depend on the env
 Measured with ``--obs state`` (docs/results/hyperlora_state.md, 2026-12-20, beside three other jobs on 2 cores):
 with ``--source`` reused, the invocation took 45 min: 308 s collecting 27 x 10 target demonstrations, the rest for
 24 adaptation runs (4 methods x K in {1, 5, 10} x 2 seeds, 300 steps of batch 32), each evaluated on 46 tasks.
-The image default (every evaluation step renders a frame) is NOT measured end to end; from bench hypervla's
-figures (~4 s per Meta-World env start, the image monolithic VLA at about 2.2 steps/s at batch 64) it is about
-1.5-2 h with a source trained here.
+With images (docs/results/hyperlora.md, 2026-12-21, nothing else running; ``--source`` reused, a 6,000-step image
+monolithic VLA that took 57 min beside other runs): 1 seed of hyperlora, mt-lora, st-lora (9 runs) took 33.5 min,
+~4.5 min per run evaluated on 41 tasks (75 s of it training), so the default 2 seeds take about 67 min plus the
+source.
 """
 
 from __future__ import annotations
