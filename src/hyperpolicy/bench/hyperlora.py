@@ -35,8 +35,8 @@ with ``--source`` reused, the invocation took 45 min: 308 s collecting 27 x 10 t
 24 adaptation runs (4 methods x K in {1, 5, 10} x 2 seeds, 300 steps of batch 32), each evaluated on 46 tasks.
 With images (docs/results/hyperlora.md, 2026-12-21, nothing else running; ``--source`` reused, a 6,000-step image
 monolithic VLA that took 57 min beside other runs): 1 seed of hyperlora, mt-lora, st-lora (9 runs) took 33.5 min,
-~4.5 min per run evaluated on 41 tasks (75 s of it training), so the default 2 seeds take about 67 min plus the
-source.
+~4.5 min per run evaluated on 41 tasks (75 s of it training); seed 1's 9 runs took 37.2 min more (partly beside
+the quickstart), so the default 2 seeds take about 70 min plus the source.
 """
 
 from __future__ import annotations
