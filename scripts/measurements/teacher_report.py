@@ -5,6 +5,9 @@ no-torque robot, per robot and on average, plus its learning curve.
     python scripts/measurements/teacher_report.py --run src/hyperpolicy/assets/teacher_flat \
         --work runs/teacher_report --docs docs/results     # writes teacher.{json,md} and teacher_curve.png
 
+``--unseen-pool POOL`` (e.g. ``../shared/unimal/train/xml``) adds a third set: every robot of ``POOL`` whose
+limb-tree shape no training robot has (a larger sample of the same held-out population than the 12 robots).
+
 Targets (issue 10, section 4): training robots >= 50x the zero-action return and >= 500; held-out >= 10x.
 """
 
@@ -19,7 +22,11 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "src"))
 
 from hyperpolicy.analysis.curves import plot_curves  # noqa: E402
-from hyperpolicy.distill.pipeline import check_teacher_robots, train_test_sets  # noqa: E402
+from hyperpolicy.distill.pipeline import (  # noqa: E402
+    check_teacher_robots,
+    train_test_sets,
+    unseen_pool_set,
+)
 from hyperpolicy.rl.evaluate import evaluate_policy, load_run  # noqa: E402
 from hyperpolicy.runs import run_episodes, zero_action  # noqa: E402
 from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record  # noqa: E402
@@ -34,11 +41,15 @@ def main() -> None:
     ap.add_argument("--docs", default=str(ROOT / "docs/results"))
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--test-robots", type=int, default=12, help="held-out robots to evaluate (default: %(default)s)")
+    ap.add_argument("--unseen-pool", default=None, metavar="POOL",
+                    help="also evaluate every robot of this pool whose limb-tree shape no training robot has")
     args = ap.parse_args()
     machine = start_machine_record()
     run = load_run(args.run)
     sets = train_test_sets(args.work, 12, args.test_robots, args.run)
     check_teacher_robots(args.run, sets["train"])
+    if args.unseen_pool is not None:
+        sets["unseen"] = unseen_pool_set(Path(args.work) / "unseen", args.unseen_pool, Path(args.work) / "train")
     rows = {}
     for name, files in sets.items():
         teacher = evaluate_policy(run, list(files), episodes=args.episodes, deterministic=True)
@@ -57,7 +68,7 @@ def main() -> None:
                 docs / "teacher_curve.png")
     (docs / "teacher.json").write_text(json.dumps({"command": cmd, "machine": machine, "training": summary,
                                                    "iteration": run.step, "results": rows}, indent=1))
-    targets = {"train": (50, 500), "test": (10, None)}
+    targets = {"train": (50, 500), "test": (10, None), "unseen": (10, None)}
     lines = ["# The universal teacher (issue 10, section 4)", "",
              f"Produced by `{cmd}`.", "", machine_markdown(machine), "",
              f"Teacher: `{args.run}`, {summary.get('policy', run.config.policy)} at iteration {run.step} "
@@ -75,7 +86,9 @@ def main() -> None:
         else:
             met = "yes" if r["ratio"] >= want_ratio and abs_ok else "no"
         label = {"train": f"{len(sets['train'])} training robots",
-                 "test": f"{len(sets['test'])} held-out robots (unseen topology)"}[name]
+                 "test": f"{len(sets['test'])} held-out robots (unseen topology)",
+                 "unseen": f"all {len(sets.get('unseen', []))} robots of unseen topology in `{args.unseen_pool}`"
+                 }[name]
         ratio = "undefined" if r["ratio"] is None else f"{r['ratio']:.2f}"
         lines.append(f"| {label} | {ret:.1f} | {r['zero_action']['mean_return']:.1f} | "
                      f"{ratio} | >= {want_ratio} | {'>= ' + str(want_abs) if want_abs else '-'} | {met} |")

@@ -97,6 +97,23 @@ def test_pool_sets_split_a_pool_once_and_check_it_after(robot_set, tmp_path):
         pipeline.pool_sets(tmp_path / "w", robot_set, 3, 1)
 
 
+def test_unseen_pool_set_holds_every_pool_robot_of_an_unseen_shape(robot_set, tmp_path):
+    from hyperpolicy.morphology.design import load_robot_set, load_robots, topology_key
+
+    pool = load_robots(robot_set)
+    pipeline.fixed_set(tmp_path / "train", pool[:2], "two robots")
+    seen = {topology_key(m) for m in pool[:2]}
+    want = sorted(m.name for m in pool if topology_key(m) not in seen)
+    assert want, "the generated set should hold robots of other shapes"
+    files = pipeline.unseen_pool_set(tmp_path / "unseen", robot_set, tmp_path / "train")
+    assert sorted(Path(f).stem for f in files) == want
+    assert all(topology_key(m) not in seen for m in load_robot_set(tmp_path / "unseen"))
+    assert pipeline.unseen_pool_set(tmp_path / "unseen", robot_set, tmp_path / "train") == files  # reused
+    pipeline.fixed_set(tmp_path / "all", pool, "all robots")
+    with pytest.raises(pipeline.PipelineError, match="every robot has a limb-tree shape of the training robots"):
+        pipeline.unseen_pool_set(tmp_path / "none", robot_set, tmp_path / "all")
+
+
 def test_check_teacher_robots_catches_other_robots(tmp_path):
     sets = pipeline.train_test_sets(tmp_path / "r", 12, 6, TEACHER)  # the shipped teacher brings its robots
     assert pipeline.check_teacher_robots(TEACHER, sets["train"])["policy"] == "modumorph"
@@ -174,6 +191,23 @@ def test_bench_modumorph_tiny(tmp_path):
     before = run.last_checkpoint()
     assert main(argv) == 0
     assert run.last_checkpoint() == before and len(run.read_metrics()) == 1
+
+
+def test_bench_modumorph_sums_training_time_over_resumed_invocations(tmp_path):
+    from hyperpolicy.bench.modumorph import _resumed_note, iteration_seconds
+
+    (tmp_path / "run").mkdir()
+    rows = [{"iteration": 1, "global_step": 2048, "steps_per_s": 1024.0},
+            {"iteration": 2, "global_step": 4096, "steps_per_s": 512.0},
+            {"iteration": 2, "global_step": 4096, "eval_mean_return": 3.0}]  # an evaluation row: no time
+    (tmp_path / "run" / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert iteration_seconds(tmp_path / "run") == pytest.approx(2.0 + 4.0)
+    assert iteration_seconds(tmp_path / "none") == 0.0
+    p = {"total_minutes": 10.0, "settings": {"jobs": 2}, "timings_s": {"a": {"iterations_s": 600.0},
+                                                                        "b": {"iterations_s": 300.0}}}
+    assert _resumed_note(p) == ""  # 15 min of iterations fit in 10 min on 2 processes
+    p["timings_s"]["b"]["iterations_s"] = 1200.0
+    assert "add up to 30 min of one process each" in _resumed_note(p)
 
 
 def test_bench_modumorph_jobs_and_ablation_seeds(tmp_path):

@@ -143,6 +143,19 @@ def _run_jobs(jobs: list, sets: dict[str, list[str]], args) -> list:
         return [f.result() for f in futures]
 
 
+def iteration_seconds(run_dir: Path) -> float:
+    """Seconds of a PPO run's training iterations, summed from its ``metrics.jsonl`` (env steps of each row over
+    its steps/s): the run's training time across every invocation that resumed it."""
+    from hyperpolicy.runs import RunDir
+
+    total, prev = 0.0, 0
+    for row in RunDir(run_dir).read_metrics():
+        if "steps_per_s" in row and row["steps_per_s"] > 0:
+            total += (row["global_step"] - prev) / row["steps_per_s"]
+            prev = row["global_step"]
+    return total
+
+
 def _mean_std(values: list[float]) -> tuple[float, float]:
     return float(np.mean(values)), float(np.std(values))
 
@@ -176,7 +189,8 @@ def run(args) -> int:
         if method == "sr_mlp":
             results["sr_mlp"].setdefault(Path(robots[0]).stem, {})[seed] = ev["robot"]["mean_return"]
             continue
-        timings[f"{method}_s{seed}"] = {"train_s": train_s, "eval_s": eval_s}
+        timings[f"{method}_s{seed}"] = {"train_s": train_s, "eval_s": eval_s,
+                                        "iterations_s": iteration_seconds(job[6])}
         results["methods"].setdefault(method, {"seeds": {}})["seeds"][seed] = {
             k: {"mean_return": v["mean_return"], "mean_length": v["mean_length"], "per_robot": v["per_robot"]}
             for k, v in ev.items()}
@@ -219,6 +233,15 @@ def run(args) -> int:
     return 0
 
 
+def _resumed_note(p: dict) -> str:
+    """The runs' summed training iterations, when they exceed this invocation (runs resumed or reused)."""
+    its = sum(t.get("iterations_s", 0.0) for t in p["timings_s"].values()) / 60
+    if its <= p["total_minutes"] * p["settings"].get("jobs", 1):
+        return ""
+    return (f" in this invocation (runs resumed or reused from earlier ones; their training iterations add up to "
+            f"{its:.0f} min of one process each)")
+
+
 def _ablation_seeds(s: dict) -> str:
     n = {s.get("seeds_per_method", {}).get(m) for m in ABLATIONS} - {None, s["seeds"]}
     return f" ({', '.join(map(str, sorted(n)))} for the FA-only / HN-only ablations)" if n else ""
@@ -230,7 +253,7 @@ def _markdown(p: dict, methods: list[str]) -> str:
     cell = lambda ms, n: fmt(ms) if n > 1 else f"{ms[0]:.1f}"  # noqa: E731 - one seed: no spread to show
     lines = [
         "# ModuMorph vs MetaMorph* (flat terrain)", "",
-        f"Produced by `{p['command']}` on {p['date']}; total {p['total_minutes']:.0f} min.", "",
+        f"Produced by `{p['command']}` on {p['date']}; total {p['total_minutes']:.0f} min{_resumed_note(p)}.", "",
         f"Machine: {machine_markdown(p['machine'])}.", "",
         (f"{s['train_robots']} training robots drawn from `{s['robot_pool']}` and {s['test_robots']} held-out robots "
          "of a limb-tree shape none of them has (`robots split`, seed 0, checked disjoint), "

@@ -39,6 +39,7 @@ from hyperpolicy.morphology.design import (
     load_robots,
     morphology_hash,
     split_by_topology,
+    topology_key,
     write_robot_set,
 )
 from hyperpolicy.morphology.design.robotset import robot_files
@@ -110,6 +111,19 @@ def pool_sets(root: str | Path, pool: str | Path, n_train: int, n_test: int, see
             "test": fixed_set(root / "test", test, f"the held-out robots {what}", seed)}
     check_disjoint(root / "train", root / "test")
     return sets
+
+
+def unseen_pool_set(root: str | Path, pool: str | Path, train_dir: str | Path) -> list[str]:
+    """Every robot of ``pool`` whose limb-tree shape (:func:`topology_key`) none of the training robots in
+    ``train_dir`` has: the whole held-out population of a pool, as the robot set ``root`` (written once, then
+    checked), checked disjoint from ``train_dir``."""
+    seen = {topology_key(m) for m in load_robots(train_dir, "")}
+    unseen = [m for m in load_robots(pool, "--unseen-pool") if topology_key(m) not in seen]
+    if not unseen:
+        raise PipelineError(f"{pool}: every robot has a limb-tree shape of the training robots in {train_dir}")
+    files = fixed_set(root, unseen, f"the robots of {pool} of a limb-tree shape unseen in {train_dir}")
+    check_disjoint(train_dir, root)
+    return files
 
 
 def check_teacher_robots(teacher_dir: str | Path, robots: Sequence[str]) -> dict | None:
