@@ -1,12 +1,12 @@
-"""The universal teacher against issue 10's targets: deterministic returns on its 12 training robots and on its
-held-out robots of unseen topology (the teacher's ``heldout/`` set, else 6 generated ones), each against the
-no-torque robot, per robot and on average, plus its learning curve.
+"""The universal teacher against issue 10's targets: deterministic returns on its training robots (12 for the
+shipped one) and on its held-out robots of unseen topology (the teacher's ``heldout/`` set, else 6 generated
+ones), each against the no-torque robot, per robot and on average, plus its learning curve.
 
     python scripts/measurements/teacher_report.py --run src/hyperpolicy/assets/teacher_flat \
         --work runs/teacher_report --docs docs/results     # writes teacher.{json,md} and teacher_curve.png
 
 ``--unseen-pool POOL`` (e.g. ``../shared/unimal/train/xml``) adds a third set: every robot of ``POOL`` whose
-limb-tree shape no training robot has (a larger sample of the same held-out population than the 12 robots).
+limb-tree shape no training robot has (a larger sample of the same held-out population than ``heldout/``).
 
 Targets (issue 10, section 4): training robots >= 50x the zero-action return and >= 500; held-out >= 10x.
 """
@@ -46,7 +46,7 @@ def main() -> None:
     args = ap.parse_args()
     machine = start_machine_record()
     run = load_run(args.run)
-    sets = train_test_sets(args.work, 12, args.test_robots, args.run)
+    sets = train_test_sets(args.work, len(run.config.robots), args.test_robots, args.run)
     check_teacher_robots(args.run, sets["train"])
     if args.unseen_pool is not None:
         sets["unseen"] = unseen_pool_set(Path(args.work) / "unseen", args.unseen_pool, Path(args.work) / "train")
@@ -64,7 +64,7 @@ def main() -> None:
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     cmd = "python scripts/measurements/teacher_report.py " + " ".join(sys.argv[1:])
     family = {"metamorph_star": "MetaMorph*", "modumorph": "ModuMorph"}.get(run.config.policy, run.config.policy)
-    plot_curves({f"{family} ({run.config.preset}), 12 training robots": [Path(args.run)]},
+    plot_curves({f"{family} ({run.config.preset}), {len(run.config.robots)} training robots": [Path(args.run)]},
                 docs / "teacher_curve.png")
     (docs / "teacher.json").write_text(json.dumps({"command": cmd, "machine": machine, "training": summary,
                                                    "iteration": run.step, "results": rows}, indent=1))
