@@ -235,7 +235,7 @@ def run(args) -> int:
 
 def _resumed_note(p: dict) -> str:
     """The runs' summed training iterations, when they exceed this invocation (runs resumed or reused)."""
-    its = sum(t.get("iterations_s", 0.0) for t in p["timings_s"].values()) / 60
+    its = sum(t.get("iterations_s", 0.0) for t in p.get("timings_s", {}).values()) / 60
     if its <= p["total_minutes"] * p["settings"].get("jobs", 1):
         return ""
     return (f" in this invocation (runs resumed or reused from earlier ones; their training iterations add up to "
