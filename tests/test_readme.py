@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pytest
 
+from hyperpolicy.bench.modumorph import wall_minutes
 from hyperpolicy.cli import build_parser
 
 REPO = Path(__file__).resolve().parents[1]
@@ -336,12 +337,13 @@ def _bench_time(name: str) -> tuple[str, str]:
 
 
 def test_readme_benchmark_times_match_results():
-    """``bench modumorph``: README and --help give the wall time that docs/results/modumorph.json recorded.
+    """``bench modumorph``: README and --help give the wall time that docs/results/modumorph.json recorded (summed
+    over its runs, when they were resumed: ``wall_minutes``).
 
     ``bench hyperdistill``'s JSON records a run that reused earlier distillation runs (docs/hyperdistill.md), so
     there README and --help only have to agree.
     """
-    measured = round(json.loads((REPO / "docs" / "results" / "modumorph.json").read_text())["total_minutes"])
+    measured = round(wall_minutes(json.loads((REPO / "docs" / "results" / "modumorph.json").read_text())))
     assert _bench_time("modumorph") == (f"{measured} min", f"{measured} min")
     readme, help_ = _bench_time("hyperdistill")
     assert readme == help_, f"bench hyperdistill: README says ~{readme}, --help ~{help_}"

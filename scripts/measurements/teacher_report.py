@@ -114,4 +114,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":  # spawn-started env workers need the guard
-    main()
+    try:
+        main()
+    except (ValueError, FileNotFoundError, OSError) as e:  # library errors name the file or option: no traceback
+        sys.exit(f"teacher_report.py: error: {type(e).__name__}: {e}")

@@ -194,7 +194,7 @@ def test_bench_modumorph_tiny(tmp_path):
 
 
 def test_bench_modumorph_sums_training_time_over_resumed_invocations(tmp_path):
-    from hyperpolicy.bench.modumorph import _resumed_note, iteration_seconds
+    from hyperpolicy.bench.modumorph import _resumed_note, iteration_seconds, wall_minutes
 
     (tmp_path / "run").mkdir()
     rows = [{"iteration": 1, "global_step": 2048, "steps_per_s": 1024.0},
@@ -206,8 +206,11 @@ def test_bench_modumorph_sums_training_time_over_resumed_invocations(tmp_path):
     p = {"total_minutes": 10.0, "settings": {"jobs": 2}, "timings_s": {"a": {"iterations_s": 600.0},
                                                                         "b": {"iterations_s": 300.0}}}
     assert _resumed_note(p) == ""  # 15 min of iterations fit in 10 min on 2 processes
+    assert wall_minutes(p) == 10.0  # not resumed: the invocation's own wall time
     p["timings_s"]["b"]["iterations_s"] = 1200.0
-    assert "add up to 30 min of one process each" in _resumed_note(p)
+    p["timings_s"]["b"]["eval_s"] = 60.0
+    assert "add up to 31 min of one process each, ~16 min with --jobs 2" in _resumed_note(p)
+    assert wall_minutes(p) == pytest.approx(31.0 / 2)  # resumed: the runs' summed time over the 2 lanes
 
 
 def test_bench_modumorph_jobs_and_ablation_seeds(tmp_path):

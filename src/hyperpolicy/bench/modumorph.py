@@ -233,13 +233,29 @@ def run(args) -> int:
     return 0
 
 
+def _summed_minutes(p: dict) -> float:
+    """The runs' summed training iterations and evaluations, in minutes of one process."""
+    return sum(t.get("iterations_s", 0.0) + t.get("eval_s", 0.0) for t in p.get("timings_s", {}).values()) / 60
+
+
+def _resumed(p: dict) -> bool:
+    """Whether the runs took longer than this invocation could hold: they were resumed or reused."""
+    return _summed_minutes(p) > p["total_minutes"] * p["settings"].get("jobs", 1)
+
+
+def wall_minutes(p: dict) -> float:
+    """What one uninterrupted invocation of the recorded bench costs: its wall time or, when its runs were resumed
+    or reused, their summed iterations and evaluations over ``--jobs`` (the SR-fair MLPs left out: minutes)."""
+    return _summed_minutes(p) / p["settings"].get("jobs", 1) if _resumed(p) else p["total_minutes"]
+
+
 def _resumed_note(p: dict) -> str:
     """The runs' summed training iterations, when they exceed this invocation (runs resumed or reused)."""
-    its = sum(t.get("iterations_s", 0.0) for t in p.get("timings_s", {}).values()) / 60
-    if its <= p["total_minutes"] * p["settings"].get("jobs", 1):
+    if not _resumed(p):
         return ""
-    return (f" in this invocation (runs resumed or reused from earlier ones; their training iterations add up to "
-            f"{its:.0f} min of one process each)")
+    return (f" in this invocation (runs resumed or reused from earlier ones; their training iterations and "
+            f"evaluations add up to {_summed_minutes(p):.0f} min of one process each, ~{wall_minutes(p):.0f} min "
+            f"with --jobs {p['settings'].get('jobs', 1)})")
 
 
 def _ablation_seeds(s: dict) -> str:
