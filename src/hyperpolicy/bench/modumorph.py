@@ -244,13 +244,13 @@ def _resumed(p: dict) -> bool:
 
 
 def wall_minutes(p: dict) -> float:
-    """What one uninterrupted invocation of the recorded bench costs: its wall time or, when its runs were resumed
-    or reused, their summed iterations and evaluations over ``--jobs`` (the SR-fair MLPs left out: minutes)."""
+    """Minutes one uninterrupted invocation of the recorded bench costs: its wall time or, when its runs were resumed
+    or reused, their summed iterations and evaluations over ``--jobs`` (the short SR-fair MLP runs not counted)."""
     return _summed_minutes(p) / p["settings"].get("jobs", 1) if _resumed(p) else p["total_minutes"]
 
 
 def _resumed_note(p: dict) -> str:
-    """The runs' summed training iterations, when they exceed this invocation (runs resumed or reused)."""
+    """The runs' summed iterations and evaluations, when they exceed this invocation (runs resumed or reused)."""
     if not _resumed(p):
         return ""
     return (f" in this invocation (runs resumed or reused from earlier ones; their training iterations and "
