@@ -115,7 +115,11 @@ def test_unseen_pool_set_holds_every_pool_robot_of_an_unseen_shape(robot_set, tm
 
 
 def test_check_teacher_robots_catches_other_robots(tmp_path):
-    sets = pipeline.train_test_sets(tmp_path / "r", 12, 6, TEACHER)  # the shipped teacher brings its robots
+    n = len(json.loads((TEACHER / "training_summary.json").read_text())["robots"])
+    sets = pipeline.train_test_sets(tmp_path / "r", None, 6, TEACHER)  # the shipped teacher brings all its robots
+    assert len(sets["train"]) == n and len(sets["test"]) == 6
+    with pytest.raises(pipeline.PipelineError, match=f"the teacher has {n} training robots, {n + 1} asked for"):
+        pipeline.train_test_sets(tmp_path / "r2", n + 1, 6, TEACHER)
     assert pipeline.check_teacher_robots(TEACHER, sets["train"])["policy"] == "modumorph"
     others = pipeline.generated_set(tmp_path / "o", 12, seed=3, prefix="train")
     with pytest.raises(pipeline.PipelineError, match="differ from the ones the teacher was trained on"):

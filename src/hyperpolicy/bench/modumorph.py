@@ -8,7 +8,9 @@ training robots, held-out robots and variants; write JSON + markdown + learning-
 
 The thesis trains on 100 robots for 100M steps per run (GPU). The defaults here (12 generated robots, ~150k
 steps) fit one hour on a 2-core CPU but teach nothing to walk; the committed results (docs/results/modumorph.md)
-use 12 UNIMAL robots, 524k steps per run and ``--jobs 2`` (105 min). The report states the gap next to every number.
+use 12 UNIMAL robots, 1,048,576 steps per run and ``--jobs 2`` (~232 min of 2 cores, over several resumed
+invocations: ``wall_minutes``); the 524k-step run before it is kept in docs/results/modumorph_524k/. The report
+states the gap next to every number.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ VARIANT_PARAMS = ("joint_range", "gear")
 
 def register(sub) -> None:
     p = sub.add_parser("modumorph", help="MetaMorph* vs ModuMorph on flat terrain (trains; the committed run: "
-                                         "~105 min on 2 cores)")
+                                         "~232 min on 2 cores)")
     p.add_argument("--preset", default="cpu", choices=("cpu", "thesis"))
     p.add_argument("--json", required=True, help="where to write the figures")
     p.add_argument("--work", default="runs/bench_modumorph", help="runs and robot sets (default %(default)s)")

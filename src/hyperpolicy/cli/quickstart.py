@@ -123,7 +123,7 @@ def run(args) -> int:
         f"Produced by `hyperpolicy quickstart --out {out}` in {total / 60:.1f} min.", "",
         f"Machine: {machine_markdown(machine)}.", "",
         f"Teacher `{Path(args.teacher).name}`: {summary.get('policy', teacher.config.policy)}, "
-        f"{summary.get('global_steps', 0):,} PPO steps on the {cfg.train_robots} training robots. Student: "
+        f"{summary.get('global_steps', 0):,} PPO steps on the {len(r.sets['train'])} training robots. Student: "
         f"HyperDistill, {len(r.sets['pd'])} PD robots x {cfg.transitions_per_robot} transitions, {cfg.epochs} "
         f"epochs. Returns: {cfg.eval_episodes} deterministic episodes per robot on {teacher.task}; specialists run "
         "in the numpy runtime.", "",

@@ -74,27 +74,27 @@ def generated_set(out: str | Path, n: int, seed: int, prefix: str) -> list[str]:
                      f"{n} generated robots of seed {seed} (prefix '{prefix}')", seed=seed)
 
 
-def train_test_sets(root: str | Path, n_train: int, n_test: int, teacher: str | Path | None = None
+def train_test_sets(root: str | Path, n_train: int | None, n_test: int, teacher: str | Path | None = None
                     ) -> dict[str, list[str]]:
     """The training robots and ``n_test`` held-out robots of unseen topology, as robot sets under ``root``,
     checked disjoint.
 
     A teacher packed with held-out robots (``pack-run --heldout``: a ``heldout/`` robot set, like the shipped
-    UNIMAL teacher) brings both: its training robots (``RUN/robots``, all ``n_train`` of them) and the first
-    ``n_test`` of its held-out robots. Otherwise: ``n_train`` generated robots (seed 0) and ``n_test`` of
-    seed 1, the robots of ``bench modumorph``."""
+    UNIMAL teacher) brings both: its training robots (``RUN/robots``: all of them; ``n_train``, if given, is
+    checked against their number) and the first ``n_test`` of its held-out robots. Otherwise: ``n_train``
+    (None: 12) generated robots (seed 0) and ``n_test`` of seed 1, the robots of ``bench modumorph``."""
     root = Path(root)
     heldout = Path(teacher) / "heldout" if teacher is not None else None
     if heldout is not None and is_robot_set(heldout):
         train, test = load_robots(Path(teacher) / "robots", ""), load_robot_set(heldout)
-        if len(train) != n_train:
+        if n_train is not None and len(train) != n_train:
             raise PipelineError(f"{teacher}: the teacher has {len(train)} training robots, {n_train} asked for")
         if n_test > len(test):
             raise PipelineError(f"{heldout}: holds {len(test)} held-out robots, {n_test} asked for")
         sets = {"train": fixed_set(root / "train", train, f"the training robots of {teacher}"),
                 "test": fixed_set(root / "test", test[:n_test], f"the first {n_test} held-out robots of {heldout}")}
     else:
-        sets = {"train": generated_set(root / "train", n_train, 0, "train"),
+        sets = {"train": generated_set(root / "train", 12 if n_train is None else n_train, 0, "train"),
                 "test": generated_set(root / "test", n_test, 1, "test")}
     check_disjoint(root / "train", root / "test")
     return sets
@@ -228,8 +228,9 @@ class PipelineConfig:
     teacher: str
     """The teacher: a PPO run; packed with held-out robots (``heldout/``), or trained on the generated
     training robots (seed 0)."""
-    train_robots: int = 12
-    """The teacher's training robots (generated ones: seed 0)."""
+    train_robots: int | None = None
+    """The teacher's training robots: None takes all of a packed teacher's (``RUN/robots``) or 12 generated ones
+    (seed 0); a number is checked against a packed teacher's."""
     test_robots: int = 6
     """Held-out robots of unseen topology: the first of the teacher's ``heldout/`` set, or generated (seed 1)."""
     variants_per_robot: int = 4
@@ -290,8 +291,7 @@ def run_pipeline(cfg: PipelineConfig, log: Log = print, stage: Callable[[str], N
     def done(name: str) -> None:
         times[name] += time.perf_counter()
 
-    step("robots", f"robots: the teacher's {cfg.train_robots} training robots and {cfg.test_robots} held-out robots "
-                   "of unseen topology")
+    step("robots", f"robots: the teacher's training robots and {cfg.test_robots} held-out robots of unseen topology")
     sets = train_test_sets(work / "robots", cfg.train_robots, cfg.test_robots, cfg.teacher)
     summary = check_teacher_robots(cfg.teacher, sets["train"])
     done("robots")
