@@ -140,7 +140,7 @@ def run(args) -> int:
         robots_root = work / "robots"  # the teacher's training robots and its held-out robots (pack-run --heldout)
     else:
         robots_root = Path(args.modumorph_work) / "robots"  # bench modumorph's generated robots
-    sets = pipeline.train_test_sets(robots_root, None, 12, args.teacher)  # all of a packed teacher's, or 12
+    sets = pipeline.train_test_sets(robots_root, None, 12, args.teacher)  # a packed teacher's, or generated
     train_dir = robots_root / "train"
     teacher_dir = _teacher(args, sets)
     teacher = load_run(teacher_dir)

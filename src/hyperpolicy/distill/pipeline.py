@@ -74,6 +74,10 @@ def generated_set(out: str | Path, n: int, seed: int, prefix: str) -> list[str]:
                      f"{n} generated robots of seed {seed} (prefix '{prefix}')", seed=seed)
 
 
+GENERATED_TRAIN_ROBOTS = 12
+"""Generated training robots when none are given (those of ``bench modumorph``'s default)."""
+
+
 def train_test_sets(root: str | Path, n_train: int | None, n_test: int, teacher: str | Path | None = None
                     ) -> dict[str, list[str]]:
     """The training robots and ``n_test`` held-out robots of unseen topology, as robot sets under ``root``,
@@ -82,7 +86,8 @@ def train_test_sets(root: str | Path, n_train: int | None, n_test: int, teacher:
     A teacher packed with held-out robots (``pack-run --heldout``: a ``heldout/`` robot set, like the shipped
     UNIMAL teacher) brings both: its training robots (``RUN/robots``: all of them; ``n_train``, if given, is
     checked against their number) and the first ``n_test`` of its held-out robots. Otherwise: ``n_train``
-    (None: 12) generated robots (seed 0) and ``n_test`` of seed 1, the robots of ``bench modumorph``."""
+    (None: :data:`GENERATED_TRAIN_ROBOTS`) generated robots (seed 0) and ``n_test`` of seed 1, the robots of
+    ``bench modumorph``."""
     root = Path(root)
     heldout = Path(teacher) / "heldout" if teacher is not None else None
     if heldout is not None and is_robot_set(heldout):
@@ -94,7 +99,8 @@ def train_test_sets(root: str | Path, n_train: int | None, n_test: int, teacher:
         sets = {"train": fixed_set(root / "train", train, f"the training robots of {teacher}"),
                 "test": fixed_set(root / "test", test[:n_test], f"the first {n_test} held-out robots of {heldout}")}
     else:
-        sets = {"train": generated_set(root / "train", 12 if n_train is None else n_train, 0, "train"),
+        n_train = GENERATED_TRAIN_ROBOTS if n_train is None else n_train
+        sets = {"train": generated_set(root / "train", n_train, 0, "train"),
                 "test": generated_set(root / "test", n_test, 1, "test")}
     check_disjoint(root / "train", root / "test")
     return sets
@@ -229,8 +235,8 @@ class PipelineConfig:
     """The teacher: a PPO run; packed with held-out robots (``heldout/``), or trained on the generated
     training robots (seed 0)."""
     train_robots: int | None = None
-    """The teacher's training robots: None takes all of a packed teacher's (``RUN/robots``) or 12 generated ones
-    (seed 0); a number is checked against a packed teacher's."""
+    """The teacher's training robots: None takes all of a packed teacher's (``RUN/robots``) or
+    :data:`GENERATED_TRAIN_ROBOTS` generated ones (seed 0); a number is checked against a packed teacher's."""
     test_robots: int = 6
     """Held-out robots of unseen topology: the first of the teacher's ``heldout/`` set, or generated (seed 1)."""
     variants_per_robot: int = 4
