@@ -53,6 +53,16 @@ def context_key(key: str) -> str:
     return CONTEXT_PREFIX + key
 
 
+FEATURES_PREFIX = "features."
+"""features.<key>.tokens (B, N, D) / features.<key>.pooled (B, D): a frozen vision encoder's output for the frames
+under <key> (a camera, or its context key), cached by the trainer (``vla.features``) instead of the frames."""
+
+
+def feature_keys(key: str) -> tuple[str, str]:
+    """The batch keys of the cached (tokens, pooled) features of the frames under ``key``."""
+    return f"{FEATURES_PREFIX}{key}.tokens", f"{FEATURES_PREFIX}{key}.pooled"
+
+
 def is_image_key(key: str) -> bool:
     return key.startswith(OBS_IMAGES + ".")
 

@@ -159,6 +159,9 @@ class HyperVLABenchConfig(BenchConfig):
     policy_overrides: str | None = None
     """JSON object: {"all": {field: value}, "hypervla": {...}, ...}: policy config fields changed from the presets
     ("all" applies to every method)"""
+    cache_features: bool = False
+    """train on the cached features of a frozen encoder (``vla train --cache-features``; --policy-overrides must
+    freeze the vision backbone and turn augmentation off, e.g. with a pretrained vision_dir)"""
     eval_episodes: int | None = None
     """evaluation episodes per task (preset: cpu 5)"""
     eval_seed: int = 1000
@@ -265,7 +268,8 @@ def train_or_resume(policy: str, data: Path, overrides: dict, seed: int, args, o
     cfg = VLATrainConfig.preset_config(preset, data=str(data), policy=policy, policy_overrides=overrides, seed=seed,
                                        steps=args.steps, batch_size=args.batch_size,
                                        warmup_steps=min(200, max(1, args.steps // 10)),
-                                       checkpoint_every=max(1, min(200, args.steps)), progress=not args.no_progress)
+                                       checkpoint_every=max(1, min(200, args.steps)), progress=not args.no_progress,
+                                       cache_features=bool(getattr(args, "cache_features", False)))
     return out, train_vla(cfg, out, text)
 
 
@@ -426,7 +430,8 @@ def run(args) -> int:
     overrides = parse_overrides(args.policy_overrides, variants, args.obs, policy_preset(args.preset))
     bench.guard({"tasks": list(tasks), "episodes_per_task": args.episodes_per_task, "image_size": args.image_size,
                  "camera": args.camera, "obs": args.obs, "steps": args.steps, "batch_size": args.batch_size,
-                 "preset": policy_preset(args.preset), "demos": args.demos, "policy_overrides": overrides},
+                 "preset": policy_preset(args.preset), "demos": args.demos, "policy_overrides": overrides,
+                 **({"cache_features": True} if args.cache_features else {})},
                 extendable=("policy_overrides",))
     # ---- DATA
     data = collect(work, args, tasks)

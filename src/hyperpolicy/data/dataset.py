@@ -163,9 +163,7 @@ class DemoDataset(Dataset):
 
     def preload(self) -> None:
         """Decode every selected frame into the cache (do it before forking DataLoader workers)."""
-        needed = set(self._ids.tolist())
-        needed.update(int(self.frames.episode_start[e]) for e in self.episodes)
-        ids = np.array(sorted(needed), dtype=np.int64)
+        ids = self.needed_frames()
         for k in self.image_keys:
             if k in self.frames.video_keys:
                 self._fill_video(k, ids)
@@ -237,9 +235,10 @@ class DemoDataset(Dataset):
                 item[keys.context_key(key)] = self._chw(self._image(key, start))
         return item
 
-    def get_batch(self, indices) -> dict[str, Any]:
+    def get_batch(self, indices, images: bool = True) -> dict[str, Any]:
         """A whole batch at once with vectorised gathers (same keys as items, batched; ~5x faster
-        than collating items). Used by :func:`make_loader`."""
+        than collating items). Used by :func:`make_loader`. ``images`` off: no frames are read (a trainer that
+        reads cached features of them, ``vla.features``)."""
         ids = self._ids[np.asarray(indices, dtype=np.int64)]  # (B,) global frame ids
         ep = self.frames.episode_index[ids]
         start = self.frames.episode_start[ep]
@@ -268,11 +267,21 @@ class DemoDataset(Dataset):
             batch[key] = torch.from_numpy(arr[ids])
             if self.config.context_frame and key == keys.OBS_ENV_STATE:
                 batch[keys.context_key(key)] = torch.from_numpy(arr[start])  # (B, E) the episode's first state
-        for key in self.image_keys:
+        for key in self.image_keys if images else ():
             batch[key] = self._images_chw(key, ids)  # (B, C, H, W)
             if self.config.context_frame:
                 batch[keys.context_key(key)] = self._images_chw(key, start)
         return batch
+
+    def frames_chw(self, key: str, ids: np.ndarray) -> torch.Tensor:
+        """(B, C, H, W) float frames in [0, 1] of camera ``key`` at global frame ids ``ids`` (through the cache)."""
+        return self._images_chw(key, np.asarray(ids, dtype=np.int64))
+
+    def needed_frames(self) -> np.ndarray:
+        """Sorted global ids of every frame a batch may read: the selected items and their episodes' first frames."""
+        needed = set(self._ids.tolist())
+        needed.update(int(self.frames.episode_start[e]) for e in self.episodes)
+        return np.array(sorted(needed), dtype=np.int64)
 
     def _images_chw(self, key: str, ids: np.ndarray) -> torch.Tensor:
         if key in self._cache:

@@ -3,7 +3,8 @@ monolithic VLA with LoRA (``hyperlora``, ``mt-lora``, ``st-lora``, ``--pretraine
 
     # SETUP   dataset (checked: schema, NaNs, images, instructions), the policy with the dataset's dimensions
     #         and statistics (an adapting policy: on the frozen EMA policy of the --pretrained run), AdamW
-    #         over the policy's param groups (weight decay 0.05 on the HN heads), the EMA;
+    #         over the policy's param groups (weight decay 0.05 on the HN heads), the EMA; with
+    #         cache_features, the frozen encoder's features of every frame (``vla.features``);
     #         nothing is written before all of it succeeded (no half-written run for bad input)
     # SAMPLE  a task-balanced batch drawn from (seed, step) alone, so a resumed run draws what the
     #         uninterrupted one did; under torchrun each rank takes its share of the one global batch
@@ -71,6 +72,7 @@ from hyperpolicy.utils.dist import (
 from hyperpolicy.utils.io import atomic_dir, atomic_path, atomic_write_json
 from hyperpolicy.utils.precision import PRECISIONS, autocast
 from hyperpolicy.vla.encoders import TextEncoder
+from hyperpolicy.vla.features import check_cacheable, compute_features
 from hyperpolicy.vla.policies import POLICIES, PRESET_NAMES, VLAPolicy, make_config, policy_class
 from hyperpolicy.vla.policies.common import restoring_weights
 
@@ -144,6 +146,10 @@ class VLATrainConfig:
     """Torch device: cpu, cuda, or auto (cuda when available)."""
     progress: bool = True
     """Show a tqdm progress bar (rank 0)."""
+    cache_features: bool = False
+    """Run the frozen vision encoder once over the dataset's frames and train on its cached features
+    (``vla.features``): a step costs the heads only. Needs a frozen backbone (``freeze_vision``, e.g. a pretrained
+    ``vision_dir``; an adapted VLA's base is frozen) and augmentation off; evaluation runs the same encoder live."""
     precision: str = "fp32"
     """fp32, or bf16: the forward pass and the loss under torch.autocast with bfloat16 (LeRobot's use_amp); the
     weights, their gradients, AdamW's state, the EMA and the checkpoints stay float32. On a 2-core CPU bf16 gave no
@@ -479,6 +485,10 @@ def _train(cfg: VLATrainConfig, out: str | Path, resume: bool, log: Callable[[st
         ds, policy, env = prepare(cfg, text, rd.read_config().get("policy_config") if resume else None,
                                   str(rd.config_path))
         policy.to(device)
+        feats = None
+        if cfg.cache_features:  # before the run folder is written: a config that cannot cache leaves nothing
+            check_cacheable(policy, "VLATrainConfig.cache_features")
+            feats = compute_features(policy.vision, ds, policy.config.image_key, log=log if rank == 0 else None)
         optimizer = torch.optim.AdamW(policy.param_groups(cfg.lr, cfg.weight_decay, cfg.head_weight_decay))
         base_lrs = [g["lr"] for g in optimizer.param_groups]
         ema = make_ema(policy, cfg.ema_decay)
@@ -517,7 +527,10 @@ def _train(cfg: VLATrainConfig, out: str | Path, resume: bool, log: Callable[[st
             # paraphrase draws, augmentation (and diffusion noise) of this step and rank: a resumed run draws
             # what the uninterrupted one did
             torch.manual_seed(int(np.random.default_rng([cfg.seed, step, rank, 1]).integers(2**62)))
-            batch = to_device(ds.get_batch(idx), device)
+            if feats is None:
+                batch = to_device(ds.get_batch(idx), device)
+            else:  # the frozen encoder's cached features instead of the frames (no image is read)
+                batch = to_device(feats.attach(ds.get_batch(idx, images=False)), device)
             # ------------------------------------------------------------------------------ STEP
             factor = lr_factor(step, cfg.warmup_steps, cfg.rsqrt_timescale)
             for g, base in zip(optimizer.param_groups, base_lrs):

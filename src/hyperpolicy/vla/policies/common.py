@@ -325,6 +325,17 @@ class VLAPolicy(nn.Module):
                              f"{tuple(x.shape) if torch.is_tensor(x) else type(x).__name__}")
         return self.augment(x.float())
 
+    def encode(self, batch: Batch, key: str | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The one way a policy sees its observation: (tokens (B, N, D_v), pooled (B, D_v)) of the frames under
+        ``key`` (default: ``observation_key``). The cached features of a frozen encoder where the batch carries them
+        (``keys.feature_keys``, written by the trainer with ``cache_features``: ``vla.features``), else
+        ``self.vision`` on the (augmented) frames."""
+        key = key or self.observation_key
+        tk, pk = keys.feature_keys(key)
+        if tk in batch:
+            return batch[tk], batch[pk]
+        return self.vision(self.images(batch, key))
+
     def state(self, batch: Batch) -> torch.Tensor:
         s = batch_key(batch, keys.OBS_STATE, type(self).__name__).float()
         if s.dim() != 2 or s.shape[1] != self.config.state_dim:

@@ -95,6 +95,6 @@ class BasePolicy(VLAPolicy):
         self.weights = DirectParams(base_param_shapes(self.head_net, self.action_head))
 
     def embed(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        tokens, _ = self.vision(self.images(batch))  # (B, N, D_v)
+        tokens, _ = self.encode(batch)  # (B, N, D_v)
         params = self.weights.params()
         return self.head_net(tokens, self.state(batch), params), params  # (B, d), shared tensors

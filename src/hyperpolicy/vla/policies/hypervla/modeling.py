@@ -139,12 +139,16 @@ class HyperVLAPolicy(VLAPolicy):
         with torch.no_grad():
             return encoder(first_image)[1].detach()  # (B, D_v)
 
-    def generated_params(self, instructions: Sequence[str], first_image: torch.Tensor | None
-                         ) -> dict[str, torch.Tensor]:
+    def generated_params(self, instructions: Sequence[str], first_image: torch.Tensor | None,
+                         first_cls: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """The HN's output for B instructions and first frames (B, 3, H, W) (None when ``hn_first_image``
-        is off): {name: (B, *shape)}."""
+        is off), or their frozen encoder's pooled features ``first_cls`` (B, D_v) (cached: ``vla.features``):
+        {name: (B, *shape)}."""
         text, pad = self.encode_text(instructions)  # (B, T, D_t), (B, T); text_noise in training
-        cls = self._first_image_cls(first_image) if first_image is not None else None
+        if first_cls is not None:
+            cls = first_cls if self.config.hn_first_image else None
+        else:
+            cls = self._first_image_cls(first_image) if first_image is not None else None
         if cls is not None and cls.shape[0] != text.shape[0]:
             raise ValueError(f"HyperVLA: {text.shape[0]} instructions but {cls.shape[0]} first images")
         return self.hn(text, pad, cls)
@@ -157,8 +161,12 @@ class HyperVLAPolicy(VLAPolicy):
         return self.images(batch, keys.context_key(self.observation_key))
 
     def embed(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        params = self.generated_params(instructions_of(batch), self.first_image(batch))  # {name: (B, *shape)}
-        tokens, _ = self.vision(self.images(batch))  # (B, N, D_v)
+        _, cached_first = keys.feature_keys(keys.context_key(self.observation_key))
+        if cached_first in batch:  # the frozen encoder's cached features of the first frames (B, D_v)
+            params = self.generated_params(instructions_of(batch), None, batch[cached_first])
+        else:
+            params = self.generated_params(instructions_of(batch), self.first_image(batch))  # {name: (B, *shape)}
+        tokens, _ = self.encode(batch)  # (B, N, D_v)
         return self.head_net(tokens, self.state(batch), params), params  # (B, d), generated tensors
 
     @torch.no_grad()

@@ -57,7 +57,7 @@ class MonolithicPolicy(VLAPolicy):
         key_padding_mask (B, L) and the block attention mask (L, L)."""
         text, text_pad = self.text_tokens(batch)  # (B, T, D_t), (B, T)
         B, T, _ = text.shape
-        tokens, _ = self.vision(self.images(batch))  # (B, N, D_v)
+        tokens, _ = self.encode(batch)  # (B, N, D_v)
         N = tokens.shape[1]
         obs = torch.cat([self.image_proj(tokens), self.proprio(self.state(batch))], 1) + self.obs_pos  # (B, N+1, d)
         x = torch.cat([self.text_proj(text) + self.text_pos[:, :T], obs, self.readout.expand(B, -1, -1)], 1)

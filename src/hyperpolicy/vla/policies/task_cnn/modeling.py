@@ -65,6 +65,6 @@ class TaskCNNPolicy(VLAPolicy):
         return torch.tensor([self.task_ids[t] for t in names], dtype=torch.long, device=self.state_mean.device)
 
     def embed(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        _, pooled = self.vision(self.images(batch))  # (B, D_v)
+        _, pooled = self.encode(batch)  # (B, D_v)
         x = torch.cat([pooled, self.state(batch), self.task_embedding(self.task_index(batch))], dim=-1)
         return self.mlp(x), self.weights.params()  # (B, hidden), the action head's tensors
