@@ -18,6 +18,12 @@ import torch
 REPO = Path(__file__).resolve().parents[2]  # run from the scratch folder that holds pv/
 from hyperpolicy.vla.pretrain import git_commit
 
+
+def relative(text: str) -> str:
+    """Paths under the scratch folder's pv/, written relative to it (the probe JSONs record absolute ones)."""
+    return re.sub(r"[^\s\"']*/pv/", "pv/", text)
+
+
 RUNS = [  # name, encoder folder, probe json, collect commands (the datasets), note
     (
         "cnn 64 px, 10 layouts/task",
@@ -37,6 +43,13 @@ RUNS = [  # name, encoder folder, probe json, collect commands (the datasets), n
         "pv/enc_cnn128_3k.probe.json",
         "128 px, 100 MT10 episodes (seed 0)",
     ),
+    (
+        "cnn 64 px, 20 layouts/task, 4,000 steps (the benchmark's encoder)",
+        "pv/enc_bench",
+        "pv/enc_bench.probe.json",
+        "64 px, 200 MT10 episodes (seed 0): the policies' training data of bench hypervla --cache-features; trained "
+        "from the repository root as runs/pixels/encoder, copied to pv/enc_bench",
+    ),
 ]
 COLLECT = [
     "hyperpolicy demos collect --suite metaworld --tasks mt10 --episodes-per-task 10 --image-size 64 --out pv/mt10_seed0 --seed 0",
@@ -44,6 +57,7 @@ COLLECT = [
     "hyperpolicy demos collect --suite metaworld --tasks mt10 --episodes-per-task 5 --image-size 64 --out pv/mt10_seed1 --seed 1",
     "hyperpolicy demos collect --suite metaworld --tasks mt10 --episodes-per-task 10 --image-size 128 --out pv/mt10_seed0_128 --seed 0",
     "hyperpolicy demos collect --suite metaworld --tasks mt10 --episodes-per-task 5 --image-size 128 --out pv/mt10_seed1_128 --seed 1",
+    "hyperpolicy demos collect --tasks mt10 --episodes-per-task 20 --out runs/wording/demos --workers 1 (from the repository root; seed 0, 64 px)",
 ]
 out = {
     "issue": 25,
@@ -65,8 +79,8 @@ for name, enc, probe, data in RUNS:
         {
             "name": name,
             "data": data,
-            "pretrain_command": re.sub(r"\S*\.venv/bin/", "", pre["command"]),
-            "probe_command": f"hyperpolicy vla probe-vision --encoder {enc} --data {' '.join(p['data'])} --random-baseline --json OUT",
+            "pretrain_command": relative(re.sub(r"\S*\.venv/bin/", "", pre["command"])),
+            "probe_command": f"hyperpolicy vla probe-vision --encoder {enc} --data {relative(' '.join(p['data']))} --random-baseline --json OUT",
             "architecture": {k: cfg[k] for k in ("vision", "image_size", "cnn_channels", "dim", "num_tokens")},
             "steps": pre["steps"],
             "batch_size": pre["config"]["batch_size"],
@@ -86,7 +100,7 @@ out["command"] = " && ".join(
         *[r["probe_command"].replace("OUT", r["probe"].get("encoder", "ENC") + ".probe.json") for r in out["runs"]],
     ]
 )
-text = json.dumps(out, indent=2) + "\n"
+text = relative(json.dumps(out, indent=2) + "\n")
 Path(str(REPO / "docs/results") + "/vision_probe.json").write_text(text)
 out = json.loads(text)
 
@@ -101,7 +115,7 @@ L = [
     + ".",
     "",
     "Each encoder is the policies' default CNN (4 stride-2 convs, 32-64-128-128 channels, pooled feature D = 128), "
-    "trained by `hyperpolicy vla pretrain-vision` (3,000 steps of batch 64, AdamW 1e-3, colour jitter, no shift) to "
+    "trained by `hyperpolicy vla pretrain-vision` (3,000 steps of batch 64, the benchmark's encoder 4,000; AdamW 1e-3, colour jitter, no shift) to "
     "regress the frames' simulator state from MT10 training data only. The probe is a ridge regression (closed form, "
     "regularisation by 5-fold cross-validation over episodes) from the frozen features to xyz, fitted on alternate "
     "episodes of each task of seed 1 and scored on the others; episodes whose (task, variant) layout the encoder was "
@@ -161,6 +175,9 @@ L += [
     "error is the probe's (one ridge for ten tasks), not only the features'.",
     "- 18 instead of 10 layouts per task (seeds 0 + 2): the same pooled R²; the flattened tokens, which the policies' "
     "heads read, improve (object 0.74 -> 0.93, goal 0.87 -> 0.92).",
+    "- The benchmark's encoder (trained on the 20 demonstrations per task that the policies of `bench hypervla "
+    "--cache-features` train on, 4,000 steps): object 0.976 (2.5 cm), goal 0.939 (3.3 cm), the same as the others; "
+    "its flattened tokens are weaker than its pooled feature (object 0.90, goal 0.85).",
     "- 128 px with the same 4-conv CNN (an 8 x 8 map, mean-pooled) is worse after the same 3,000 steps (0.935 / 0.875; "
     "training loss 0.0039 against 0.0013, still falling). This is not yet a fair test of resolution: a 5th conv, "
     "longer training or a crop around the workspace were not tried.",
