@@ -79,7 +79,7 @@ def test_it_writes_json_markdown_and_plot_with_every_method(bench):
     assert "HyperVLA, HN without first image" in md
     t = payload["targets"]
     assert t["hypervla_mean_success"]["value"] == payload["methods"]["hypervla"]["mean_success"]
-    assert t["hypervla_mean_success"]["target"] == 0.70  # the target, not re-derived here (see below)
+    assert t["hypervla_mean_success"]["target"] == 0.85  # the target, not re-derived here (see below)
     assert t["latency_ratio"]["ratio"] == pytest.approx(
         payload["methods"]["hypervla"]["cost"]["step_latency_us"] / payload["methods"]["monolithic"]["cost"][
             "step_latency_us"])
@@ -94,7 +94,7 @@ def test_it_writes_json_markdown_and_plot_with_every_method(bench):
         assert x["difference"] == pytest.approx(d) and x["difference_ci"] == [x["difference"]] * 2
         assert x["verdict"] == ("met" if d > 0 else "missed" if d < 0 else "tie") and x["met"] == (d > 0)
     assert t["hypervla_mean_success"]["ci"] == hv["mean_success_ci"]
-    assert t["hypervla_mean_success"]["verdict"] == ("met" if hv["mean_success"] >= 0.70 else "missed")
+    assert t["hypervla_mean_success"]["verdict"] == ("met" if hv["mean_success"] >= 0.85 else "missed")
     assert t["hypervla_precise_success"]["target"] == 0.6
     drop = t["hypervla_paraphrase_drop"]
     assert drop["drop"] == pytest.approx(hv["mean_success"] - hv["mean_success_paraphrase"])
@@ -217,14 +217,14 @@ def test_the_success_target_is_met_at_the_threshold_and_missed_below_it():
     def hv(x, ci=None):
         return {"hypervla": {"mean_success": x, "seeds_done": 1, **({"mean_success_ci": ci} if ci else {})}}
 
-    assert TARGET_SUCCESS == 0.70
+    assert TARGET_SUCCESS == 0.85
     # without an interval (a JSON from before them), the value alone: a zero-width interval
-    assert targets(hv(0.70))["hypervla_mean_success"]["met"] is True
-    assert targets(hv(0.6999))["hypervla_mean_success"]["met"] is False
+    assert targets(hv(0.85))["hypervla_mean_success"]["met"] is True
+    assert targets(hv(0.8499))["hypervla_mean_success"]["met"] is False
     assert "hypervla_mean_success" not in targets({"hypervla": {"mean_success": 0.9, "seeds_done": 0}})
     # with one: met only when the lower bound reaches the target, missed when the upper bound falls short, else a tie
-    for ci, verdict in (([0.70, 0.9], "met"), ([0.69, 0.9], "tie"), ([0.5, 0.6999], "missed")):
-        x = targets(hv(0.75 if verdict != "missed" else 0.6, ci))["hypervla_mean_success"]
+    for ci, verdict in (([0.85, 0.95], "met"), ([0.84, 0.95], "tie"), ([0.5, 0.8499], "missed")):
+        x = targets(hv(0.9 if verdict != "missed" else 0.6, ci))["hypervla_mean_success"]
         assert (x["verdict"], x["met"], x["ci"]) == (verdict, verdict == "met", ci)
 
 

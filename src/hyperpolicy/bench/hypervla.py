@@ -98,8 +98,8 @@ BENCH_PRESETS: dict[str, dict[str, Any]] = {
 POLICY_PRESETS = {"cpu": "cpu", "rank": "cpu", "thesis": "thesis"}
 """Bench preset -> the policies' preset (model sizes, training config) its runs use."""
 DEFAULT_STEPS = BENCH_PRESETS["cpu"]["steps"]
-TARGET_SUCCESS = 0.70
-"""Issue 11's target: HyperVLA's mean success on seen tasks from new seeds (the plain image BC reaches 0.64-0.66)."""
+TARGET_SUCCESS = 0.85
+"""Issue 25's target: HyperVLA's mean success on seen tasks from new layouts (state BC: 0.88; issue 11 asked 0.70)."""
 TARGET_LATENCY_RATIO = 0.2
 """Issue 11's target: HyperVLA's per-step latency at most this fraction of the monolithic VLA's."""
 TARGET_PRECISE = 0.6
