@@ -129,14 +129,18 @@ def rows() -> list[tuple[str, str, str, str, str]]:
         _link("hyperdistill.md", "hyperdistill.json"),
     ))
 
-    for name, obs in (("hypervla_state.json", "simulator state"), ("hypervla.json", "64 px images")):
+    for name, obs in (("hypervla_state.json", "simulator state"),
+                      ("hypervla.json", "64 px images, vision from scratch"),
+                      ("hypervla_pretrained.json", "64 px images, pretrained frozen encoder (95 % CI)")):
         v = _load(name)
         m = v["methods"]
         hv = m["hypervla"]
+        ci = hv.get("mean_success_ci") if name == "hypervla_pretrained.json" else None
         others = ", ".join(
             f"{k.replace('_', '-')} {m[k]['mean_success']:.2f}" for k in ("monolithic", "base", "task_cnn") if k in m)
         out.append((
             "HyperVLA", f"Meta-World MT10 success, {obs}, {hv['seeds_done']} seeds",
+            f"{hv['mean_success']:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else
             f"{hv['mean_success']:.2f} ± {hv['mean_success_std']:.2f}",
             f"{others}; thesis (SIMPLER Google Robot): 63 % vs OpenVLA 45 %",
             _link(name.replace(".json", ".md"), name),
@@ -170,8 +174,10 @@ def table() -> str:
     lines += [
         "",
         "± is the standard deviation over seeds as the benches store it: numpy's `np.std`, the population std",
-        "(ddof 0; with 2 seeds, half the gap between them). Thesis figures are from other robots, tasks and budgets",
-        "(GPU clusters, 100 unseen robots, LIBERO / SIMPLER), so they set the direction, not a like-for-like bar.",
+        "(ddof 0; with 2 seeds, half the gap between them); [low, high] is a 95 % confidence interval from a bootstrap",
+        "over seeds and evaluation episodes (`hyperpolicy.utils.stats`). Thesis figures are from other robots, tasks",
+        "and budgets (GPU clusters, 100 unseen robots, LIBERO / SIMPLER), so they set the direction, not a",
+        "like-for-like bar.",
         END,
     ]
     return "\n".join(lines)

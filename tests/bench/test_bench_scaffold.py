@@ -145,7 +145,8 @@ def test_method_labels_are_read_from_the_policy_classes():
                                                              "task-embedding CNN"]
     assert {v: hypervla.label(v) for v in hypervla.ABLATIONS} == {
         "hv_no_norm": "HyperVLA, no context norm.", "hv_diffusion": "HyperVLA, diffusion head",
-        "hv_no_image": "HyperVLA, HN without first image", "hv_frozen_vision": "HyperVLA, frozen vision"}
+        "hv_no_image": "HyperVLA, HN without first image", "hv_frozen_vision": "HyperVLA, frozen vision",
+        "hv_text_noise": "HyperVLA, text noise 0.5"}
     assert [hyperlora.label(m) for m in (*hyperlora.METHODS, "source")] == [
         "HyperLoRA", "MT-LoRA", "ST-LoRA", "full fine-tuning", "source VLA (no adaptation)"]
     assert {m: modumorph.label(m) for m in modumorph.METHODS} == {

@@ -80,10 +80,13 @@ ABLATIONS: dict[str, tuple[str, dict[str, Any]]] = {
     "hv_diffusion": ("hypervla", {"head": "diffusion"}),
     "hv_no_image": ("hypervla", {"hn_first_image": False}),
     "hv_frozen_vision": ("hypervla", {"freeze_vision": True}),
+    "hv_text_noise": ("hypervla", {"text_noise": 0.5}),
 }
-"""Ablation variant -> (policy, config fields changed): the issue's four HyperVLA ablations, one seed each."""
+"""Ablation variant -> (policy, config fields changed): the issue's four HyperVLA ablations, one seed each, and
+issue 25's instruction-robustness try (noise on the frozen instruction tokens in training)."""
 VARIANT_LABELS = {"hv_no_norm": "{}, no context norm.", "hv_diffusion": "{}, diffusion head",
-                  "hv_no_image": "{}, HN without first image", "hv_frozen_vision": "{}, frozen vision"}
+                  "hv_no_image": "{}, HN without first image", "hv_frozen_vision": "{}, frozen vision",
+                  "hv_text_noise": "{}, text noise 0.5"}
 """This bench's variants of a policy: their row label, ``{}`` the policy's ``label`` (a method not listed: its
 policy's label alone)."""
 PRECISE_TASKS = ("reach-v3", "push-v3", "pick-place-v3", "peg-insert-side-v3")
@@ -149,7 +152,8 @@ class HyperVLABenchConfig(BenchConfig):
     methods: str = ",".join(METHODS)
     """comma list of hypervla, monolithic, base, task_cnn"""
     ablations: str = ""
-    """comma list of hv_no_norm, hv_diffusion, hv_no_image, hv_frozen_vision or 'all' (one seed each)"""
+    """comma list of hv_no_norm, hv_diffusion, hv_no_image, hv_frozen_vision, hv_text_noise or 'all' (one seed
+    each)"""
     seeds: int | None = None
     """training seeds per method (preset: cpu 1)"""
     steps: int | None = None
