@@ -224,3 +224,41 @@ def test_collect_refuses_to_append_to_a_dataset_that_check_rejects(tmp_path):
     with pytest.raises(DatasetError, match="meta/stats.json: action.mean: 4 NaN/inf value.*refusing to append"):
         collect_metaworld(CollectConfig(tasks=("reach-v3",), episodes_per_task=1, out=root, progress=False))
     assert {p: p.read_bytes() for p in root.rglob("*") if p.is_file()} == before  # nothing written
+
+
+# --- paths ------------------------------------------------------------------------------------------------------
+
+PATH_DEFECTS = {
+    # name: (edit(root), the file named, relative to the dataset)
+    "garbage frame": (lambda r: _replace_frame(r, 10, b"garbage"), DATA),
+    "NaN statistic": (lambda r: _edit_json(r / "meta/stats.json", lambda s: s[keys.ACTION].update(
+        mean=[float("nan")] * 4)), "meta/stats.json"),
+    "null episode index": (lambda r: _set_column(r / EPISODES, "episode_index", [0, None, 2], pa.int64()), EPISODES),
+}
+
+
+@pytest.mark.parametrize("name", sorted(PATH_DEFECTS))
+def test_a_dataset_given_as_a_relative_path_is_named_by_its_real_path(one_file, monkeypatch, name, capsys):
+    """A relative dataset folder is named once: ``syn/data/...``, not ``syn/syn/data/...`` (a path that does not
+    exist), by the loaders, ``demos check`` and ``demos collect`` appending to it."""
+    edit, file = PATH_DEFECTS[name]
+    edit(one_file)
+    monkeypatch.chdir(one_file.parent)
+    rel = one_file.name
+    p = check_dataset(rel, full=True)[0]
+    assert p.file == file and p.at(rel).startswith(f"{rel}/{file}: ")
+    with pytest.raises(DatasetError) as err:
+        DemoDataset(rel)
+    assert f"{rel}/{file}: " in str(err.value) and f"{rel}/{rel}" not in str(err.value)
+    assert main(["demos", "check", rel]) == 1
+    out = capsys.readouterr().out
+    assert out.startswith(f"{rel}/{file}: ") and f"{rel}/{rel}" not in out
+    assert main(["demos", "check", "nowhere"]) == 1
+    assert capsys.readouterr().out.startswith("nowhere: dataset directory does not exist")
+    if name == "garbage frame":
+        pytest.importorskip("metaworld")
+        before = {p: p.read_bytes() for p in one_file.rglob("*") if p.is_file()}
+        err = _cli_error(["demos", "collect", "--suite", "metaworld", "--tasks", "reach-v3", "--episodes-per-task",
+                          "1", "--out", rel, "--no-progress"], capsys)
+        assert f": {rel}/{file}: {IMG}: row 10: undecodable image" in err and f"{rel}/{rel}" not in err
+        assert {p: p.read_bytes() for p in one_file.rglob("*") if p.is_file()} == before

@@ -120,3 +120,62 @@ def test_a_changed_architecture_field_is_named_not_a_size_mismatch(run, tmp_path
     assert "size mismatch" not in str(err.value)
     err = _cli_fails(["vla", "train", "--out", str(bad), "--resume", "--steps", "3"], capsys)
     assert "do not fit the BaseConfig of the run's config.json policy_config" in err and "head_dim = 24" in err
+
+
+@pytest.mark.parametrize("given, named", [
+    (["--text-noise", "nan"], "--text-noise: field 'text_noise'"),  # a policy flag (every policy has it)
+    (["--aug-brightness", "inf"], "--aug-brightness: field 'aug_brightness'"),
+    (["--vision-lr-scale=-inf"], "--vision-lr-scale: field 'vision_lr_scale'"),
+    (["--lr", "nan"], "--lr: field 'lr'"),  # a training flag
+    (["--policy-config", '{"head_dim": 16, "text_noise": NaN}'], "--policy-config: field 'text_noise'"),
+])
+def test_a_non_finite_flag_is_named_as_itself_not_as_policy_overrides(data, tmp_path, given, named, capsys):
+    out = tmp_path / "nf"
+    argv = [*_train_argv(data, out)[:-2], *given] if given[0] == "--policy-config" else _train_argv(data, out, *given)
+    err = _cli_fails(argv, capsys)
+    assert f"{named} must be a finite number, got " in err and "policy_overrides" not in err
+    assert not out.exists()
+    # the library names the field inside policy_overrides
+    from hyperpolicy.vla.train import VLATrainConfig
+
+    with pytest.raises(ValueError, match=r"field 'policy_overrides\.text_noise' must be a finite number, got nan"):
+        VLATrainConfig.from_dict({"data": str(data), "policy_overrides": {"text_noise": float("nan")}})
+
+
+def test_a_non_finite_flag_on_resume_is_named(run, capsys):
+    before = RunDir(run).config_path.read_text()
+    err = _cli_fails(["vla", "train", "--out", str(run), "--resume", "--text-noise", "nan"], capsys)
+    assert "--text-noise: field 'text_noise' must be a finite number, got nan" in err
+    assert RunDir(run).config_path.read_text() == before
+
+
+def test_a_run_of_another_kind_is_named_by_its_recorded_kind(data, run, tmp_path, capsys):
+    """``--out`` holding another trainer's run: the message names what it holds (its recorded kind), not the
+    kind of run the command writes."""
+    from hyperpolicy.runs.lock import training_run
+
+    ppo = tmp_path / "hx"
+    (ppo / "checkpoints" / "iter_000001").mkdir(parents=True)
+    (ppo / "checkpoints" / "last").write_text("iter_000001\n")
+    RunDir(ppo).write_config("ppo", {"policy": "mlp"})
+    def files():
+        return sorted(p.name for p in ppo.rglob("*") if not p.name.startswith(".lock"))
+
+    before = files()
+    err = _cli_fails(_train_argv(data, ppo), capsys)
+    assert f"{ppo} already holds a PPO run (kind 'ppo' in {ppo / 'config.json'}), not a VLA run" in err
+    assert "--resume" not in err
+    err = _cli_fails(["vla", "train", "--out", str(ppo), "--resume"], capsys)
+    assert "not a VLA run (it is a 'ppo' run)" in err
+    for what, held in (("distillation run", "a PPO run"), ("PPO run", "a PPO run")):
+        with pytest.raises(FileExistsError) as e, training_run(ppo, what, resume=False):
+            pass
+        assert f"already holds {held}" in str(e.value)
+        assert ("pass --resume" in str(e.value)) == (what == "PPO run")
+    with pytest.raises(FileExistsError, match="already holds a VLA run .*kind 'vla'.*not a distillation run"), \
+            training_run(run, "distillation run", resume=False):
+        pass
+    # the run's own kind: --resume is the way on
+    err = _cli_fails(_train_argv(data, run), capsys)
+    assert f"{run} already holds a VLA run; pass --resume to continue it" in err
+    assert files() == before

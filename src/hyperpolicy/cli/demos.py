@@ -203,7 +203,7 @@ def _check(args: argparse.Namespace) -> int:
         print(f"{args.dir}: OK")
         return 0
     for p in problems:
-        print(p)
+        print(p.at(args.dir))  # the file's real path (the dataset folder as given, then the file in it)
     print(f"{args.dir}: {len(problems)} problem(s)")
     return 1
 

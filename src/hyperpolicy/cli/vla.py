@@ -128,21 +128,38 @@ def train_config(args):
             raise ValueError(f"--config {args.config}: field 'policy_overrides' must be an object")
     except ValueError as e:
         raise CLIError(str(e)) from e
-    fields = {**{k: v for k, v in file.items() if k != "policy_overrides"}, **args.train_flags.values(args)}
+    flags = args.train_flags.values(args)
+    check_finite(flags, args.train_flags)
+    fields = {**{k: v for k, v in file.items() if k != "policy_overrides"}, **flags}
     if "data" not in fields:
         raise CLIError("--data is required (unless --resume, or a --config file gives it)")
     policy = fields.get("policy", "hypervla")
     try:
-        overrides = {**file.get("policy_overrides", {}), **json_arg(args.policy_config, "--policy-config"),
-                     **args.policy_flags.values(args, policy)}
+        given, flagged = json_arg(args.policy_config, "--policy-config"), args.policy_flags.values(args, policy)
     except ConfigFlagError as e:
         raise CLIError(str(e)) from e
+    check_finite(given, what="--policy-config")
+    check_finite(flagged, args.policy_flags)  # (a --config file's NaN is named by read_config_file)
+    overrides = {**file.get("policy_overrides", {}), **given, **flagged}
     for name in PATH_FIELDS:
         if fields.get(name) is not None:
             fields[name] = str(Path(fields[name]).expanduser().resolve())
     if overrides.get("vision_dir"):  # a folder: stored resolved, so that --resume works from another folder
         overrides["vision_dir"] = str(Path(overrides["vision_dir"]).expanduser().resolve())
     return VLATrainConfig.preset_config(fields.pop("preset", "cpu"), **fields, policy_overrides=overrides)
+
+
+def check_finite(values: dict, flags=None, what: str | None = None) -> None:
+    """``CLIError`` naming the flag (of ``flags``, a ``ConfigFlags``) or the option ``what`` (a JSON object's), and
+    the field, of the first NaN or infinite number in ``values`` (field -> value): ``--text-noise nan`` is named as
+    itself, not as the ``policy_overrides`` it lands in."""
+    from hyperpolicy.utils.config import _non_finite
+
+    for name, value in values.items():
+        bad = _non_finite(value)
+        if bad is not None:
+            where = flags.fields[name] if flags is not None else what
+            raise CLIError(f"{where}: field '{name}' must be a finite number, got {bad}")
 
 
 def dataset_folder_of(path: Path) -> Path | None:
@@ -208,10 +225,13 @@ def resume_config(args, rd: RunDir):
                        f"resume it with as many (not {world}): the batches would be split differently")
     saved_policy = rd.read_config().get("policy_config", {})
     try:
-        policy_given = {**json_arg(args.policy_config, "--policy-config"),
-                        **args.policy_flags.values(args, cfg.policy)}
+        given, flagged = json_arg(args.policy_config, "--policy-config"), args.policy_flags.values(args, cfg.policy)
     except ConfigFlagError as e:
         raise CLIError(str(e)) from e
+    check_finite(args.train_flags.values(args), args.train_flags)
+    check_finite(given, what="--policy-config")
+    check_finite(flagged, args.policy_flags)
+    policy_given = {**given, **flagged}
     changes = {}
     data = resume_data(args, rd, cfg.data)
     if data is not None:
@@ -247,13 +267,14 @@ def _plain(value):
 
 
 def train_cmd(args) -> int:
-    from hyperpolicy.runs import load_checkpoint
-    from hyperpolicy.utils.dist import barrier, init_distributed, is_main, shutdown_distributed
-    from hyperpolicy.vla.train import KIND, train
+    from hyperpolicy.runs.lock import check_free
+    from hyperpolicy.utils.dist import init_distributed, is_main, shutdown_distributed
+    from hyperpolicy.vla.train import RESUME_CHANGES, WHAT, train
 
     out = Path(args.out)
     check_run_out(out)  # before anything is written
-    started = init_distributed()  # under torchrun: rank 0 alone changes the run, the others wait for it
+    started = init_distributed()  # under torchrun: rank 0 alone changes the run (in train)
+    changes = None
     try:
         if args.resume:
             if args.config is not None:
@@ -262,22 +283,17 @@ def train_cmd(args) -> int:
             rd = RunDir(out)
             if not rd.exists():
                 raise CLIError(f"--resume: {out} holds no run (no {rd.config_path.name})")
+            if is_main():  # before reading it: another writer is the likelier story (rank 0 alone probes the lock)
+                check_free(rd.path, WHAT)
             if rd.never_checkpointed():
                 raise CLIError(f"--resume: {rd.no_checkpoint_message()}")
             cfg = resume_config(args, rd)
-            barrier()
-            if is_main():
-                # nothing of the run changes before a checkpoint of it has loaded (all corrupt: the error, untouched)
-                load_checkpoint(rd.path, log=lambda s: None)
-                raw = rd.read_config()
-                raw.pop("kind", None)
-                new = {**raw, **{k: getattr(cfg, k) for k in ("data", *EXTENDABLE, *CHEAP)}}
-                if new != raw:
-                    rd.write_config(KIND, new)
-            barrier()
+            # written to config.json by train only once the run's policy is built and its checkpoint loaded: a
+            # resume that fails (a changed architecture, every checkpoint corrupt) leaves the run as it was
+            changes = {k: getattr(cfg, k) for k in RESUME_CHANGES}
         else:
             cfg = train_config(args)
-        train(cfg, out, resume=args.resume)
+        train(cfg, out, resume=args.resume, resume_changes=changes)
     finally:
         shutdown_distributed(started)
     if is_main():

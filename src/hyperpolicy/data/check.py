@@ -59,6 +59,11 @@ class Problem:
     def __str__(self) -> str:
         return f"{self.file}: {self.field}: {self.message}" if self.field else f"{self.file}: {self.message}"
 
+    def at(self, root: str | Path) -> str:
+        """The problem as a message naming the file's real path (``root`` joined to :attr:`file`; ``.``: the
+        dataset folder itself)."""
+        return str(Problem(str(Path(root) / self.file), self.field, self.message))
+
 
 def check_dataset(root: str | Path, full: bool = True) -> list[Problem]:
     """All problems found in the dataset at ``root`` (see the module docstring)."""
@@ -66,13 +71,17 @@ def check_dataset(root: str | Path, full: bool = True) -> list[Problem]:
     problems: list[Problem] = []
 
     def add(path: Path | str, fld: str | None, msg: str) -> None:
-        rel = str(Path(path).relative_to(root)) if Path(path).is_absolute() else str(path)
+        # the paths here are root / <part> (root as given: relative or absolute); a Problem names the part alone
+        try:
+            rel = str(Path(path).relative_to(root))
+        except ValueError:
+            rel = str(path)
         problems.append(Problem(rel, fld, msg))
 
     # --- info.json ----------------------------------------------------------------------------
     info_path = root / INFO_PATH
     if not root.is_dir():
-        return [Problem(str(root), None, "dataset directory does not exist")]
+        return [Problem(".", None, "dataset directory does not exist")]
     if not info_path.is_file():
         return [Problem(INFO_PATH, None, "missing")]
     try:
@@ -352,7 +361,7 @@ def require_valid(root: str | Path, full: bool = False, what: str = "") -> None:
     problems = check_dataset(root, full=full)
     if not problems:
         return
-    lines = [str(Problem(str(root / p.file), p.field, p.message)) for p in problems[:20]]
+    lines = [p.at(root) for p in problems[:20]]
     if len(problems) == 1:
         raise DatasetError(f"{lines[0]}{what}")
     more = f"\n  ... and {len(problems) - 20} more" if len(problems) > 20 else ""

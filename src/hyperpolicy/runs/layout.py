@@ -49,6 +49,15 @@ STARTED = (CONTEXT_BOUNDS, ROBOTS, METRICS, TENSORBOARD, CHECKPOINTS, DDP_CHECK,
 that start failed, or when a new run takes the folder over (``config.json`` last: a discard cut short is redone)."""
 
 
+KIND_NAMES = {"ppo": "a PPO run", "distill": "a distillation run", "vla": "a VLA run", "expert": "an expert"}
+"""How messages name a run of each recorded ``kind`` (the trainers' own names for what they write)."""
+
+
+def kind_name(kind: str) -> str:
+    """``"a PPO run"`` for kind ``ppo``...; a kind no trainer here writes: ``"a '<kind>' run"``."""
+    return KIND_NAMES.get(kind, f"a '{kind}' run")
+
+
 class RunDir:
     """A run directory: where its files are, what kind of run it is, how far it got."""
 
@@ -144,8 +153,7 @@ class RunDir:
         if self.path.exists() and not self.path.is_dir():
             raise FileExistsError(f"{self.path}: is a file, not a {what} folder; choose another --out")
         if self.has_checkpoint():
-            raise FileExistsError(f"{self.path} already holds a {what}; pass --resume to continue it or choose "
-                                  f"another --out")
+            raise FileExistsError(self.holds_run_message(what))
         if not self.exists():
             return False
         try:
@@ -199,6 +207,21 @@ class RunDir:
         if "student" in raw and "data" in raw:
             return "distill"
         raise CheckpointError(f"{self.config_path}: cannot tell which trainer wrote this run (no 'kind' field)")
+
+    def holds_run_message(self, what: str = "run") -> str:
+        """What a new run of ``what`` (``"VLA run"``, say) into this folder, which holds a run, says: the run it holds
+        as its ``config.json`` records it (its ``kind``), and either ``--resume`` (a run of the same kind) or another
+        ``--out``."""
+        try:
+            found = self.kind()
+        except CheckpointError:
+            return (f"{self.path} already holds checkpoints (in {self.checkpoints_dir}) but no readable run "
+                    f"config.json; choose another --out")
+        held = kind_name(found)
+        if what == "run" or held in (f"a {what}", f"an {what}"):
+            return f"{self.path} already holds {held}; pass --resume to continue it or choose another --out"
+        return (f"{self.path} already holds {held} (kind '{found}' in {self.config_path}), not a {what}; choose "
+                f"another --out")
 
     def require_kind(self, kind: str, what: str) -> dict[str, Any]:
         """The config of a run of ``kind``; any other run raises a :class:`CheckpointError` saying what it is."""

@@ -35,7 +35,7 @@ import dataclasses
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,7 +59,8 @@ from hyperpolicy.runs import (
 )
 from hyperpolicy.runs.checkpoint import optimizer_from_tensors
 from hyperpolicy.runs.layout import LEROBOT
-from hyperpolicy.utils.config import check_field_types, config_from_dict
+from hyperpolicy.runs.lock import RunStopped, StopRequest
+from hyperpolicy.utils.config import _non_finite, check_field_types, config_from_dict
 from hyperpolicy.utils.dist import (
     average_gradients,
     barrier,
@@ -77,6 +78,8 @@ from hyperpolicy.vla.policies import POLICIES, PRESET_NAMES, VLAPolicy, make_con
 from hyperpolicy.vla.policies.common import restoring_weights
 
 KIND = "vla"
+WHAT = "VLA run"
+"""How messages name a run of this trainer (``runs.layout.KIND_NAMES``)."""
 EMA_PREFIX = "ema/"
 TIMING_KEYS = ("time", "samples_per_s")
 """Metrics fields that depend on the machine's speed (everything else in a row is reproducible)."""
@@ -199,6 +202,13 @@ class VLATrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], what: str | None = None) -> VLATrainConfig:
+        overrides = data.get("policy_overrides")
+        if isinstance(overrides, dict):  # a NaN in it names its own field, not 'policy_overrides'
+            for k, v in overrides.items():
+                bad = _non_finite(v)
+                if bad is not None:
+                    raise ValueError(f"{what or cls.__name__}: field 'policy_overrides.{k}' must be a finite "
+                                     f"number, got {bad}")
         return config_from_dict(cls, data, what)
 
     @classmethod
@@ -451,34 +461,56 @@ def _build(cfg: VLATrainConfig, cls: type[VLAPolicy], pcfg, root: Path, text: Te
 
 
 def train(cfg: VLATrainConfig, out: str | Path, resume: bool = False, log: Callable[[str], None] = print,
-          max_steps: int | None = None, text: TextEncoder | None = None) -> Path:
+          max_steps: int | None = None, text: TextEncoder | None = None,
+          resume_changes: Mapping[str, Any] | None = None) -> Path:
     """Train ``cfg.policy`` on ``cfg.data`` into run directory ``out`` (``resume``: continue it from its last
-    intact checkpoint, with the config saved in the run); ``max_steps`` stops this call early (the run stays
-    resumable). ``text`` reuses a loaded text encoder of the same name. Returns the run directory. Rank 0 holds
-    the run folder's lock throughout (:func:`training_run`: a new run that fails before its first checkpoint leaves
-    nothing behind, and takes over a folder that such a failure left)."""
+    intact checkpoint, with the config saved in the run, ``cfg`` unused); ``max_steps`` stops this call early (the
+    run stays resumable). ``text`` reuses a loaded text encoder of the same name. Returns the run directory. Rank 0
+    holds the run folder's lock throughout (:func:`training_run`: a new run that fails before its first checkpoint
+    leaves nothing behind, and takes over a folder that such a failure left).
+
+    ``resume_changes``: fields of the saved config that this resume changes (:data:`RESUME_CHANGES`: the budget,
+    the dataset's new place, the logging); they reach ``config.json`` only once the resume has built the run's policy
+    and loaded its checkpoint, so a resume that fails leaves the run as it was. SIGTERM (a cluster's pre-emption,
+    or torchrun's agent): the current step ends, a checkpoint of it is written and :class:`RunStopped` says how to
+    resume (the ranks agree on the step)."""
     if int(os.environ.get("RANK", "0")) != 0:  # torchrun: rank 0 alone writes (and locks) the run
-        return _train(cfg, out, resume, log, max_steps, text)
-    with training_run(out, "VLA run", resume, log):
-        return _train(cfg, out, resume, log, max_steps, text)
+        return _train(cfg, out, resume, log, max_steps, text, resume_changes)
+    with training_run(out, WHAT, resume, log):
+        return _train(cfg, out, resume, log, max_steps, text, resume_changes)
+
+
+RESUME_CHANGES = ("data", "steps", "progress", "log_every", "checkpoint_every", "keep_checkpoints")
+"""Fields that a resume may change (``train(resume_changes=...)``): the dataset's path (the same data, moved), the
+budget (the rsqrt schedule does not depend on it) and what does not change what is trained."""
+
+
+def _resumed_config(rd: RunDir, changes: Mapping[str, Any] | None) -> VLATrainConfig:
+    """The saved config of run ``rd`` with ``changes`` (:data:`RESUME_CHANGES`) applied, in memory only."""
+    cfg = saved_config(rd)
+    if not changes:
+        return cfg
+    other = sorted(set(changes) - set(RESUME_CHANGES))
+    if other:
+        raise ValueError(f"resume_changes: {other} cannot change on resume (only {list(RESUME_CHANGES)})")
+    return dataclasses.replace(cfg, **changes)
 
 
 def _train(cfg: VLATrainConfig, out: str | Path, resume: bool, log: Callable[[str], None], max_steps: int | None,
-           text: TextEncoder | None) -> Path:
+           text: TextEncoder | None, resume_changes: Mapping[str, Any] | None = None) -> Path:
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
 
     rd = RunDir(out)
     started_dist = init_distributed()
     rank, world = dist_info()
-    writer = None
+    writer = sigterm = bar = None
     try:
         # ---------------------------------------------------------------------------------- SETUP
         if resume:
-            cfg = saved_config(rd)
+            cfg = _resumed_config(rd, resume_changes)
         elif rd.has_checkpoint():  # (rank 0 checked it, and took over a failed start, in training_run)
-            raise FileExistsError(f"{rd.path} already holds a run; pass --resume to continue it or choose another "
-                                  f"--out")
+            raise FileExistsError(rd.holds_run_message(WHAT))
         if cfg.batch_size % world:
             raise ValueError(f"VLATrainConfig.batch_size {cfg.batch_size} is not divisible by the {world} ranks")
         device = resolve_device(cfg.device)
@@ -504,7 +536,12 @@ def _train(cfg: VLATrainConfig, out: str | Path, resume: bool, log: Callable[[st
                 raise CheckpointError(f"{ckpt['path']}: written by {state.get('world_size', 1)} ranks; resume it "
                                       f"with as many (not {world})")
             step, pending = int(state["step"]), list(state.get("pending_losses", []))
-            if rank == 0:
+            if rank == 0:  # the resume has loaded: only now does the run change
+                raw = rd.read_config()
+                new = {**raw, **{k: getattr(cfg, k) for k in (resume_changes or {})}}
+                if new != raw:
+                    new.pop("kind", None)
+                    rd.write_config(KIND, new)
                 rd.truncate_metrics(step, key="step")
                 rd.set_aside_checkpoints_after(ckpt["path"].name)
         elif rank == 0:  # everything above succeeded: only now does the run directory appear
@@ -521,6 +558,7 @@ def _train(cfg: VLATrainConfig, out: str | Path, resume: bool, log: Callable[[st
                    disable=rank != 0 or not cfg.progress)
         t_log, n_log = time.perf_counter(), 0
         policy.train()
+        sigterm = StopRequest().__enter__()  # SIGTERM: finish this step, checkpoint, stop
         while step < stop:
             # ------------------------------------------------------------------------------ SAMPLE
             idx = sample_indices(sampler, len(ds), cfg.batch_size, cfg.seed, step)[rank::world]  # this rank's share
@@ -571,16 +609,24 @@ def _train(cfg: VLATrainConfig, out: str | Path, resume: bool, log: Callable[[st
                         log(f"[vla] step {step}/{cfg.steps} loss {row['loss']:.5f} lr {row['lr']:.2e} "
                             f"{row['samples_per_s']:.0f} samples/s")
             # ------------------------------------------------------------------------------ SAVE
-            if rank == 0 and (step % cfg.checkpoint_every == 0 or step == stop):
+            stopping = sigterm.requested() and step < stop  # a collective under torchrun: the ranks stop together
+            if rank == 0 and (step % cfg.checkpoint_every == 0 or step == stop or stopping):
                 save_checkpoint(rd.path, f"step_{step:07d}", policy, optimizer, ema_tensors(ema),
                                 {"step": step, "done": step >= cfg.steps, "world_size": world,
                                  "pending_losses": pending}, keep=cfg.keep_checkpoints,
                                 weights=policy.saved_state_dict())
                 write_lerobot_folder(rd, cfg, ema.module, env, str(device))
-        bar.close()
+            if stopping:
+                barrier()  # the other ranks wait for rank 0's checkpoint
+                raise RunStopped(f"stopped by SIGTERM after step {step}/{cfg.steps}; checkpoint step_{step:07d} is "
+                                 f"written. Resume with: hyperpolicy vla train --out {rd.path} --resume")
         if world > 1:
             check_ranks_agree(list(policy.parameters()) + list(ema.module.parameters()), rd.path / "ddp_check.json")
     finally:  # also on a failure: the event file is complete (or removed with a failed start's files)
+        if bar is not None:
+            bar.close()
+        if sigterm is not None:
+            sigterm.__exit__()
         if writer is not None:
             writer.close()
         shutdown_distributed(started_dist)
