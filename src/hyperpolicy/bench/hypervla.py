@@ -628,7 +628,8 @@ def report(bench: BenchRun, tasks: tuple[str, ...], variants: list[str], results
                      "demos": args.demos,
                      "eval_episodes_per_task": args.eval_episodes, "eval_seed": args.eval_seed,
                      "eval_max_steps": args.eval_max_steps, "action_mode": "first",
-                     "paraphrases": not args.no_paraphrases},
+                     "paraphrases": not args.no_paraphrases,
+                     **({"cache_features": True} if args.cache_features else {})},
         "variants_planned": variants,
         "methods": out,
         "trivial": trivial or {},
@@ -665,6 +666,24 @@ def _met(m: bool | None) -> str:
     return "not measured" if m is None else ("**met**" if m else "**missed**")
 
 
+def vision_lines(res: dict, variants: list[str], cached: bool) -> list[str]:
+    """The page's sentence on a pretrained vision encoder (``vision_dir``): which folder, frozen or fine-tuned at
+    which LR scale, cached or not; none when every run trained its encoder from scratch."""
+    configs = [next(iter(res[v]["seeds"].values()))["config"]["policy_config"] for v in variants if res[v]["seeds"]]
+    dirs = sorted({c["vision_dir"] for c in configs if c.get("vision_dir")})
+    if not dirs:
+        return []
+    frozen = all(c.get("freeze_vision") for c in configs)
+    how = ("frozen in every run" + (", its features computed once and cached (`--cache-features`)" if cached else "")
+           if frozen else "fine-tuned at `vision_lr_scale` " + ", ".join(
+               sorted({str(c.get("vision_lr_scale")) for c in configs if not c.get("freeze_vision")})))
+    hn = any(c.get("hn_frozen_vision") for c in configs)
+    return [f"Vision: every method starts from the pretrained encoder in `{', '.join(dirs)}` (`hyperpolicy vla "
+            f"pretrain-vision`, the DINOv2 stand-in: results/vision_probe.md), {how}"
+            + ("; HyperVLA's HN reads the first frame through its own frozen copy (`hn_frozen_vision`)" if hn else "")
+            + ".", ""]
+
+
 def markdown(p: dict, variants: list[str], tasks: list[str], name: str = "hypervla") -> str:
     s, res = p["settings"], p["methods"]
     fmt = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
@@ -684,6 +703,7 @@ def markdown(p: dict, variants: list[str], tasks: list[str], name: str = "hyperv
         "per task, first action of each predicted chunk; success per task, mean over seeds. Paraphrases: the "
         "same episodes, each told an unseen paraphrase of its instruction.", "",
     ]
+    lines += vision_lines(res, variants, bool(s.get("cache_features")))
     missing = [v for v in planned if v not in variants]
     if missing:
         lines += [f"Not finished yet: {', '.join(label(v) for v in missing)}.", ""]
