@@ -158,6 +158,22 @@ def test_a_second_invocation_reuses_data_runs_and_evaluations(bench, rerun):
         assert second["train_seconds"] == first["train_seconds"]  # nothing trained this time
 
 
+def test_finished_only_trains_nothing_and_leaves_out_the_unfinished_runs(bench, rerun):
+    tmp, argv, payload = bench
+    runs = tmp / "work" / "runs"
+    more = list(argv)
+    more[more.index("--json") + 1] = str(tmp / "finished.json")
+    more[more.index("--ablations") + 1] = "hv_no_image,hv_text_noise"  # a variant that was never trained
+    out, before, after = rerun(more + ["--finished-only"], runs)
+    assert "hv_text_noise_s0: not finished, left out (--finished-only)" in out
+    assert after == before and not (runs / "hv_text_noise_s0").exists()  # nothing trained or written into runs/
+    again = json.loads((tmp / "finished.json").read_text())
+    assert set(again["methods"]) == {*METHODS, "hv_no_image"}
+    assert again["methods"]["hypervla"]["success"] == payload["methods"]["hypervla"]["success"]
+    md = (tmp / "docs" / "hypervla.md").read_text()
+    assert "Not finished yet: HyperVLA, text noise 0.5." in md
+
+
 def test_a_work_folder_made_with_other_settings_is_refused_naming_the_file_and_fields(bench, capsys):
     tmp, argv, _ = bench
     changed = list(argv)

@@ -180,6 +180,9 @@ class HyperVLABenchConfig(BenchConfig):
     """evaluation env workers (0: one per usable core)"""
     no_progress: bool = False
     """no progress bars"""
+    finished_only: bool = False
+    """train nothing: write the page from the runs of WORK that finished training (evaluating those not yet
+    evaluated); the others are left out and the page names them"""
 
     def __post_init__(self) -> None:
         resolve_preset(self)
@@ -458,6 +461,9 @@ def run(args) -> int:
         if reads_text and text is None:
             text = texts[text_name] = TextEncoder(text_name)
         run_dir = work / "runs" / name
+        if args.finished_only and not RunDir(run_dir).is_complete():
+            print(f"[bench] {name}: not finished, left out (--finished-only)")
+            continue
         timings = timed_training(timings_path, name, run_dir, train_or_resume, policy, data, overrides[variant], seed,
                                  args, run_dir, text)
         # ---- EVAL
