@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import pytest
@@ -88,19 +89,44 @@ def test_lora_export_of_a_ppo_run_says_what_kind_of_run_it_is(ppo_run, tmp_path,
     assert not out.exists()
 
 
-@pytest.mark.parametrize("config,expect", [
-    ('{"hidden": "x"}', "MLPConfig.hidden must be a list of ints, got 'x'"),
-    ('{"hidden": [64, "x"]}', "MLPConfig.hidden must be a list of ints, got (64, 'x')"),
-    ('{"learn_std": "yes"}', "MLPConfig.learn_std must be a bool, got 'yes'"),
-    ('{"init_std": "1"}', "MLPConfig.init_std must be a number, got '1'"),
+@pytest.mark.parametrize("option,config,expect", [
+    ("--policy-config", '{"hidden": "x"}', "--policy-config: field 'hidden' must be a list of ints, got \"x\""),
+    ("--policy-config", '{"hidden": [64, "x"]}', "--policy-config: field 'hidden' must be a list of ints, got [64, "),
+    ("--policy-config", '{"learn_std": "yes"}', "--policy-config: field 'learn_std' must be a bool, got \"yes\""),
+    ("--policy-config", '{"init_std": "1"}', "--policy-config: field 'init_std' must be a number, got \"1\""),
+    ("--ppo-config", '{"num_envs": "x"}', "--ppo-config: field 'num_envs' must be an int, got \"x\""),
+    ("--ppo-config", '{"lr": "big"}', "--ppo-config: field 'lr' must be a number, got \"big\""),
+    ("--task-config", '{"episode_length": "x"}', "--task-config: field 'episode_length' must be an int, got \"x\""),
+    ("--task-config", '{"max_limbs": 12.5}', "--task-config: field 'max_limbs' must be an int, got 12.5"),
 ])
-def test_train_policy_config_fields_are_type_checked(tmp_path, capsys, config, expect):
+def test_train_json_config_options_are_type_checked(tmp_path, capsys, option, config, expect):
+    """Issue 27: a wrong-typed value in any JSON option of ``train`` is an error naming the option and the field
+    (not a TypeError traceback from a range check), before any run folder exists."""
     out = tmp_path / "run"
-    assert main(["train", "--policy", "mlp", "--robots", HOPPER, "--total-steps", "32", "--policy-config", config,
+    assert main(["train", "--policy", "mlp", "--robots", HOPPER, "--total-steps", "32", option, config,
                  "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("hyperpolicy train: error: ") and expect in err[0], err
     assert "not supported between" not in err[0]
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("cls,field,value,expect", [
+    ("hyperpolicy.rl.config:PPOConfig", "num_envs", "x", "PPOConfig.num_envs must be an int, got 'x'"),
+    ("hyperpolicy.envs.locomotion.tasks:FlatConfig", "max_limbs", 12.5, "FlatConfig.max_limbs must be an int"),
+    ("hyperpolicy.distill.config:DistillConfig", "batch_size", "x", "DistillConfig.batch_size must be an int"),
+    ("hyperpolicy.distill.adapt:AdaptConfig", "steps", "x", "AdaptConfig.steps must be an int"),
+    ("hyperpolicy.distill.pd:PDConfig", "seed", "0", "PDConfig.seed must be an int"),
+])
+def test_trainer_configs_check_their_field_types(cls, field, value, expect):
+    """Issue 27: every trainer config checks its field types in ``__post_init__`` (library callers too)."""
+    import importlib
+
+    module, name = cls.split(":")
+    klass = getattr(importlib.import_module(module), name)
+    kw = {"data": "D"} if name == "DistillConfig" else {}
+    with pytest.raises(ValueError, match=re.escape(expect)):
+        klass(**{**kw, field: value})
 
 
 def test_eval_names_a_mistyped_field_of_the_runs_policy_config(ppo_run, tmp_path, capsys):
@@ -131,3 +157,29 @@ def test_a_closed_stdout_pipe_ends_quietly(ppo_run, command):
     finally:
         os.close(write)
     assert proc.returncode == 1 and proc.stderr == "", proc.stderr
+
+
+@pytest.mark.parametrize("argv,what", [
+    (["experts", "train", "--robots", HOPPER], "an experts folder"),
+    (["quickstart"], "a quickstart work folder"),
+    (["train", "--policy", "mlp", "--robots", HOPPER, "--total-steps", "32"], "a PPO run folder"),
+    (["distill", "--data", "D", "--student", "multi_robot_mlp"], "a distillation run folder"),
+])
+def test_commands_that_write_a_folder_refuse_an_out_that_is_a_file(tmp_path, capsys, argv, what):
+    """Issue 27: an --out that names an existing file is refused before any work, naming it (never a raw
+    NotADirectoryError or FileExistsError), and the file is kept."""
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
+    assert main([*argv, "--out", str(afile)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{afile}: is a file, not {what}; choose another --out" in err[0], err
+    assert afile.read_text() == "keep"
+
+
+def test_experts_train_refuses_an_out_in_a_dataset(tmp_path, capsys):
+    ds = tmp_path / "ds"
+    (ds / "meta").mkdir(parents=True)
+    (ds / "meta" / "info.json").write_text("{}")
+    assert main(["experts", "train", "--robots", HOPPER, "--out", str(ds / "experts")]) == 2
+    err = capsys.readouterr().err
+    assert "lies inside" in err and "a demonstration dataset" in err and not (ds / "experts").exists()

@@ -80,9 +80,22 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except (ValueError, FileNotFoundError, OSError) as e:
         # Library errors (MorphologyError, DatasetError, ...) derive from ValueError and carry
-        # the file and field in their message.
-        print(f"hyperpolicy {args.command}: error: {type(e).__name__}: {e}", file=sys.stderr)
+        # the file and field in their message; a failed write of an output is a WriteError naming the file.
+        print(f"hyperpolicy {args.command}: error: {type(e).__name__}: {e}{_disk_full_note(e)}", file=sys.stderr)
         return 2
+    except Exception as e:
+        if type(e).__name__ != "SafetensorError":  # a bug: its traceback is the report
+            raise
+        # safetensors' own error type (no OSError) from a write that no writer named (they raise WriteError)
+        print(f"hyperpolicy {args.command}: error: {type(e).__name__}: {e}{_disk_full_note(e)}", file=sys.stderr)
+        return 2
+
+
+def _disk_full_note(e: BaseException) -> str:
+    """" (the disk is full)" after an error of a full disk that does not say so itself, else ""."""
+    from hyperpolicy.utils.io import DISK_FULL, WriteError, errno_of
+
+    return " (the disk is full)" if errno_of(e) in DISK_FULL and not isinstance(e, WriteError) else ""
 
 
 if __name__ == "__main__":  # pragma: no cover

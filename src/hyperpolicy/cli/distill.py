@@ -20,6 +20,7 @@ from hyperpolicy.cli.train import (
     config_file_fields,
     json_arg,
     progress_of,
+    typed_json,
 )
 from hyperpolicy.morphology.design.robotset import robot_files
 from hyperpolicy.runs.layout import RunDir
@@ -116,7 +117,9 @@ def register(sub) -> None:
     p.add_argument("--robot", required=True, help="robot MJCF (seen in training or not)")
     p.add_argument("--format", choices=FORMATS, default=None,
                    help="file format (default: from the --out suffix: .npz, .onnx or .safetensors)")
-    p.add_argument("--out", required=True, help="output file; its suffix names the format")
+    p.add_argument("--out", required=True, help="output file; its suffix names the format (must not exist)")
+    p.add_argument("--force", action="store_true", help="replace --out if it exists (atomically, once the "
+                                                        "specialist is written)")
     p.set_defaults(func=export_cmd)
 
 
@@ -137,9 +140,15 @@ def pd_cmd(args) -> int:
 
 
 def collect_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_run_out, dataset_of
     from hyperpolicy.distill.collect import collect
     from hyperpolicy.rl.evaluate import load_run
+    from hyperpolicy.runs.lock import check_folder
 
+    check_folder(args.out, "distillation dataset")  # an --out that is a file: before any work
+    found = dataset_of(args.out)  # a distillation dataset of its own is collect's (--resume continues it)
+    if found is not None and (found[0] != Path(args.out).resolve() or "distillation" not in found[1]):
+        check_run_out(args.out)  # its message: a demonstration dataset, or a folder inside another dataset
     robots = robot_files(args.robots)
     teacher = load_run(args.teacher)
     collect(teacher, robots, args.transitions_per_robot, args.out,
@@ -207,7 +216,7 @@ def config_arg(text: str | None) -> dict:
     if not text:
         return {}
     if text.lstrip().startswith("{"):
-        return json_arg(text, "--config")
+        return typed_json(text, "--config", DistillConfig)
     fields = config_file_fields(text, DistillConfig, "distill", derived=("policy", "policy_config"))
     if not isinstance(fields.get("student_overrides", {}), dict):
         raise CLIError(f"--config {text}: field 'student_overrides' must be an object")
@@ -216,6 +225,7 @@ def config_arg(text: str | None) -> dict:
 
 
 def distill_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_run_out
     from hyperpolicy.distill.config import DistillConfig
     from hyperpolicy.distill.train import distill
     from hyperpolicy.runs.lock import check_folder
@@ -224,6 +234,7 @@ def distill_cmd(args) -> int:
     out = Path(args.out)
     experts = "experts" in args.dagger_flags.values(args)
     check_folder(out, "DAgger run" if experts else "distillation run")  # an --out that is a file: before any work
+    check_run_out(out)  # nor a dataset (its --data, say)
     if experts:
         from hyperpolicy.distill.dagger import dagger
 
@@ -296,7 +307,9 @@ def adapt_config(args):
 def adapt_cmd(args) -> int:
     from hyperpolicy.distill.adapt import adapt
     from hyperpolicy.distill.train import load_student
+    from hyperpolicy.runs.lock import check_folder
 
+    check_folder(args.out, "adapt output folder")  # an --out that is a file: before any work
     cfg = adapt_config(args)
     if not Path(args.robot).is_file():
         raise CLIError(f"--robot {args.robot}: no such file")
@@ -340,10 +353,14 @@ def export_format(out: str | Path, fmt: str | None) -> str:
 
 
 def export_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_output_file
     from hyperpolicy.distill.export import export
     from hyperpolicy.distill.train import load_student
 
     fmt = export_format(args.out, args.format)  # before any work
+    check_output_file(args.out, "--out")
+    if Path(args.out).exists() and not args.force:
+        raise CLIError(f"--out {args.out}: exists; pass --force to replace it")
     run = load_student(args.run)
     path, meta = export(run, args.robot, args.out, fmt)
     print(f"wrote {path}: specialist for '{meta['robot']}' ({meta['num_limbs']} limbs, "

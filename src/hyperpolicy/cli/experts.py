@@ -43,13 +43,17 @@ def register(sub) -> None:
 
 
 def train_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_run_out
     from hyperpolicy.distill.experts import train_experts
+    from hyperpolicy.runs.lock import check_folder
     from hyperpolicy.utils.machine import usable_cores
 
     if args.address is not None and args.backend != "ray":
         raise CLIError("--address is for --backend ray")
     if args.backend == "local" and args.jobs > usable_cores():
         raise CLIError(f"--jobs {args.jobs}: this machine has {usable_cores()} usable cores (one per expert)")
+    check_folder(args.out, "experts folder")  # an --out that is a file: before any work
+    check_run_out(args.out)  # nor a dataset
     cfg = experts_config(args)
     rows = train_experts(args.robots, args.out, cfg, jobs=args.jobs, backend=args.backend, address=args.address)
     failed = [r["robot"] for r in rows if r.get("status") != "ok"]

@@ -56,11 +56,13 @@ def run(args) -> int:
     from hyperpolicy.distill.export import SpecialistModule
     from hyperpolicy.distill.pipeline import PipelineConfig, run_pipeline
     from hyperpolicy.keys import OBS_PROPRIO
+    from hyperpolicy.runs.lock import check_folder
     from hyperpolicy.runtime import Specialist
     from hyperpolicy.utils.io import atomic_write_json, atomic_write_text
     from hyperpolicy.utils.machine import end_machine_record, machine_markdown, start_machine_record
 
     out = Path(args.out)
+    check_folder(out, "quickstart work folder")  # an --out that is a file: before any work (or removal)
     if out.exists() and not args.resume:
         print(f"(removing the previous {out}; --resume reuses it instead)")
         shutil.rmtree(out)

@@ -51,6 +51,21 @@ def json_arg(text: str | None, what: str) -> dict:
         raise CLIError(str(e)) from e
 
 
+def typed_json(text: str | None, what: str, cls: type | None) -> dict:
+    """:func:`json_arg` of option ``what``, its values checked against the fields of config dataclass ``cls`` (a
+    string where a number belongs is a command-line error naming the option and the field; keys that are not
+    fields are left to the config, which names them)."""
+    from hyperpolicy.utils.config import check_dict_types
+
+    data = json_arg(text, what)
+    if cls is not None:
+        try:
+            check_dict_types(cls, data, what)
+        except ValueError as e:
+            raise CLIError(str(e)) from e
+    return data
+
+
 CONFIG_HELP = ("config file (" + "|".join(s.lstrip(".") for s in CONFIG_SUFFIXES) + ") of this trainer's config "
                "fields, e.g. a run's own RUN/config.json to reproduce it (its bookkeeping keys, such as 'kind' and the "
                "derived 'policy_config', are checked or ignored); flags and JSON options override it; an unknown key "
@@ -146,7 +161,8 @@ def register(sub) -> None:
                                         "folder) to ship (no optimizer state)")
     k.add_argument("--run", required=True)
     k.add_argument("--out", required=True, help="output directory (must not exist)")
-    k.add_argument("--command", default=None, help="the command that trained the run, recorded in the summary")
+    k.add_argument("--command", dest="train_command", default=None,  # (dest: args.command names the subcommand)
+                   help="the command that trained the run, recorded in the summary")
     k.add_argument("--heldout", default=None,
                    help="held-out robots of unseen topology to ship with it (robot set or folder of XMLs), as heldout/")
     k.add_argument("--half", action="store_true", help="store the weights in fp16 (distilled students)")
@@ -156,7 +172,8 @@ def register(sub) -> None:
 def train_config(args) -> TrainConfig:
     """The TrainConfig of a ``train`` command line: PPO preset < family traits < --config FILE < JSON options <
     flags."""
-    from hyperpolicy.policies import ppo_overrides
+    from hyperpolicy.envs.locomotion.tasks import TASKS
+    from hyperpolicy.policies import POLICIES, ppo_overrides
     from hyperpolicy.rl.config import PPO_PRESETS, PPOConfig, TrainConfig
     from hyperpolicy.utils.config import ConfigFlagError, config_from_dict
 
@@ -177,9 +194,11 @@ def train_config(args) -> TrainConfig:
             setattr(args, name, value)
     check_file_choices(args, file, where)
     try:
-        policy = {**_file_dict(file, "policy_overrides", where), **json_arg(args.policy_config, "--policy-config"),
+        policy = {**_file_dict(file, "policy_overrides", where),
+                  **typed_json(args.policy_config, "--policy-config", POLICIES[args.policy].config_class),
                   **flags["policy"].values(args, args.policy)}
-        task = {**_file_dict(file, "task_overrides", where), **json_arg(args.task_config, "--task-config"),
+        task = {**_file_dict(file, "task_overrides", where),
+                **typed_json(args.task_config, "--task-config", TASKS[args.task].config_cls),
                 **flags["task"].values(args, args.task)}
         if args.ppo_preset is not None and "ppo" in file:
             raise CLIError(f"--ppo-preset {args.ppo_preset} conflicts with the PPO config in {config} (field "
@@ -189,7 +208,7 @@ def train_config(args) -> TrainConfig:
                **_file_dict(file, "ppo", where)}
         if "ppo" in file:  # the file's PPO fields alone first: an error in them names the file
             check_file_config(PPOConfig, ppo, f"{where}: ppo")
-        ppo.update({**json_arg(args.ppo_config, "--ppo-config"), **flags["ppo"].values(args)})
+        ppo.update({**typed_json(args.ppo_config, "--ppo-config", PPOConfig), **flags["ppo"].values(args)})
         init_weights = flags["train"].values(args).get("init_weights", file.get("init_weights"))
     except ConfigFlagError as e:
         raise CLIError(str(e)) from e
@@ -267,11 +286,12 @@ def update_threads(args) -> int:
 
 
 def train_cmd(args) -> int:
+    from hyperpolicy.cli.options import check_run_out
     from hyperpolicy.rl.evaluate import load_train_config
     from hyperpolicy.rl.ppo import train
     from hyperpolicy.runs import load_checkpoint
     from hyperpolicy.runs.lock import check_folder, check_free
-    from hyperpolicy.utils.dist import barrier, init_distributed, is_main, shutdown_distributed
+    from hyperpolicy.utils.dist import init_distributed, is_main, shutdown_distributed
     from hyperpolicy.utils.io import torch_threads
 
     out = Path(args.out)
@@ -290,19 +310,20 @@ def train_cmd(args) -> int:
                 raise CLIError(f"--resume: {rd.no_checkpoint_message()}")
             cfg, _ = load_train_config(rd)
             total_steps = check_resume_flags(args, cfg, rd)
-            # the checkpoint to continue from must load before anything of the run changes (its budget included)
+            # the checkpoint to continue from must load before anything of the run changes; the trainer writes a
+            # new budget only once the checkpoint, the architecture and the env state have loaded
             load_checkpoint(rd.path, args.checkpoint, log=lambda s: None)
-            barrier()
-            if total_steps is not None and total_steps != cfg.ppo.total_steps and is_main():
-                extend_budget(rd, cfg, total_steps)
-            barrier()
+            if total_steps is not None and total_steps != cfg.ppo.total_steps:
+                check_budget(rd, cfg, total_steps)
         else:
             if args.checkpoint is not None:
                 raise CLIError("--checkpoint picks the checkpoint to continue from: it needs --resume")
             check_folder(out, "PPO run")  # an --out that is a file: before the robots are read
+            check_run_out(out)  # nor a dataset (a demonstration or distillation dataset)
             cfg = train_config(args)
         with torch_threads(update_threads(args)):
-            train(cfg, out, resume=args.resume, checkpoint=args.checkpoint, progress=progress_of(args))
+            train(cfg, out, resume=args.resume, checkpoint=args.checkpoint, progress=progress_of(args),
+                  total_steps=total_steps if args.resume else None)
     finally:
         shutdown_distributed(started)
     if is_main():
@@ -373,9 +394,9 @@ def _show(value) -> str:
     return json.dumps(_plain(value))
 
 
-def extend_budget(rd: RunDir, cfg: TrainConfig, total_steps: int) -> None:
-    """Give the run a new ``total_steps`` (its only budget field) in ``RUN/config.json``; a budget below
-    what the run has already trained is refused."""
+def check_budget(rd: RunDir, cfg: TrainConfig, total_steps: int) -> None:
+    """Refuse a new ``total_steps`` (the run's only budget field) that is no valid budget, or below what the run
+    has already trained (the trainer writes it into ``RUN/config.json`` once the run has loaded)."""
     try:
         extended = dataclasses.replace(cfg.ppo, total_steps=total_steps)
     except (TypeError, ValueError) as e:
@@ -387,12 +408,6 @@ def extend_budget(rd: RunDir, cfg: TrainConfig, total_steps: int) -> None:
     if new_iters < int(state.get("iteration", 0)):
         raise CLIError(f"--total-steps {total_steps}: the run has already trained {done_steps} steps "
                        f"({state['iteration']} iterations of {cfg.ppo.batch_size * world}); give at least that many")
-    raw = rd.read_config()
-    kind = raw.pop("kind", "ppo")
-    raw["ppo"] = {**raw["ppo"], "total_steps": total_steps}
-    rd.write_config(kind, raw)
-    print(f"--total-steps: the run's budget is now {total_steps} steps ({new_iters} iterations; it was "
-          f"{cfg.ppo.total_steps})")
 
 
 def eval_cmd(args) -> int:
@@ -431,11 +446,11 @@ def pack_cmd(args) -> int:
 
         data = Path(load_student(run).config.data)
         robots = [str(data / r["xml"]) for r in read_manifest(data)["robots"]]
-        out = pack_student(run, args.out, robots, heldout=args.heldout, command=args.command, half=args.half)
+        out = pack_student(run, args.out, robots, heldout=args.heldout, command=args.train_command, half=args.half)
     else:
         if args.half:
             raise CLIError("--half is for distilled students; a PPO run is packed as it trained")
-        out = pack_run(args.run, args.out, args.command, heldout=args.heldout)
+        out = pack_run(args.run, args.out, args.train_command, heldout=args.heldout)
         from hyperpolicy.runs.card import write_card
 
         write_card(out)  # README.md (a distilled student gets it inside pack_student's atomic write)

@@ -28,7 +28,7 @@ import torch
 from hyperpolicy.distill.export import ExportError, generate_specialist
 from hyperpolicy.rl.config import PPO_PRESETS, PPOConfig, TrainConfig
 from hyperpolicy.runs import Run
-from hyperpolicy.utils.config import config_from_dict
+from hyperpolicy.utils.config import check_field_types, config_from_dict
 from hyperpolicy.utils.io import atomic_path, atomic_write_json
 
 Log = Callable[[str], None]
@@ -52,6 +52,7 @@ class AdaptConfig:
     """Deterministic episodes of the zero-shot and final evaluations."""
 
     def __post_init__(self):
+        check_field_types(self)  # a string where a number belongs is named, not compared with '<='
         for f in ("steps", "episodes"):
             if not isinstance(getattr(self, f), int) or getattr(self, f) <= 0:
                 raise ValueError(f"AdaptConfig.{f} must be a positive integer, got {getattr(self, f)!r}")

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hyperpolicy.utils.config import config_from_dict
+from hyperpolicy.utils.config import check_field_types, config_from_dict
 from hyperpolicy.utils.precision import PRECISIONS
 
 
@@ -60,6 +60,13 @@ class DistillConfig:
     speed-up (docs/results/precision_bf16.md)."""
 
     def __post_init__(self):
+        for name in ("data", "init_from"):  # a library caller's Path: the config stores text
+            if isinstance(getattr(self, name), Path):
+                object.__setattr__(self, name, str(getattr(self, name)))
+        object.__setattr__(self, "eval_robots", tuple(str(r) if isinstance(r, Path) else r for r in self.eval_robots))
+        object.__setattr__(self, "heldout_robots",
+                           tuple(str(r) if isinstance(r, Path) else r for r in self.heldout_robots))
+        check_field_types(self)  # a string where a number belongs is named, not compared with '<='
         if self.precision not in PRECISIONS:
             raise ValueError(f"DistillConfig.precision: {self.precision!r} is not one of {', '.join(PRECISIONS)}")
         for f in ("epochs", "batch_size", "checkpoint_every", "eval_episodes"):
@@ -71,11 +78,21 @@ class DistillConfig:
             raise ValueError(f"DistillConfig.chunks must be positive or None, got {self.chunks}")
         if self.lr <= 0 or self.max_grad_norm <= 0 or self.eval_every < 0:
             raise ValueError("DistillConfig: lr and max_grad_norm must be > 0, eval_every >= 0")
-        object.__setattr__(self, "eval_robots", tuple(str(r) for r in self.eval_robots))
-        object.__setattr__(self, "heldout_robots", tuple(str(r) for r in self.heldout_robots))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    def with_resolved_paths(self) -> DistillConfig:
+        """This config with its paths (``data``, ``init_from``, ``eval_robots``, ``heldout_robots``) absolute, as a
+        run stores them: a resume or a load from another folder reads the same files."""
+
+        def resolved(p: str) -> str:
+            return str(Path(p).expanduser().resolve())
+
+        return dataclasses.replace(self, data=resolved(self.data),
+                                   init_from=resolved(self.init_from) if self.init_from is not None else None,
+                                   eval_robots=tuple(map(resolved, self.eval_robots)),
+                                   heldout_robots=tuple(map(resolved, self.heldout_robots)))
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DistillConfig:

@@ -49,7 +49,7 @@ from hyperpolicy.envs.normalizer import RunningNormalizer
 from hyperpolicy.keys import OBS_ACTION_MASK, OBS_HEIGHTMAP, OBS_LIMB_MASK, OBS_PROPRIO, OBS_STATE_MASK
 from hyperpolicy.morphology.design.robotset import robot_files
 from hyperpolicy.runs import RunDir, RunStopped, run_lock
-from hyperpolicy.utils.config import config_from_dict
+from hyperpolicy.utils.config import check_field_types, config_from_dict
 from hyperpolicy.utils.dist import barrier, init_distributed, is_main, shutdown_distributed
 from hyperpolicy.utils.io import atomic_path, atomic_write_json, torch_threads
 
@@ -95,6 +95,11 @@ class DaggerConfig:
     """Held-out robots evaluated zero-shot after each round (XML files)."""
 
     def __post_init__(self):
+        experts = (self.experts,) if isinstance(self.experts, str | Path) else self.experts
+        for name, value in (("experts", experts), ("robots", self.robots), ("heldout_robots", self.heldout_robots)):
+            if isinstance(value, list | tuple):  # library callers' Paths: the config stores text
+                object.__setattr__(self, name, tuple(str(v) if isinstance(v, Path) else v for v in value))
+        check_field_types(self)  # a string where a number belongs is named, not compared with '<='
         for f in ("rounds", "transitions_per_robot", "envs_per_robot", "samples_per_round", "batch_size",
                   "eval_episodes"):
             v = getattr(self, f)

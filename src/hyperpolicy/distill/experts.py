@@ -38,7 +38,7 @@ from hyperpolicy.morphology.features import ContextBounds
 from hyperpolicy.policies import POLICIES, build_policy, ppo_overrides
 from hyperpolicy.rl.config import PPO_PRESETS, PPOConfig, TrainConfig
 from hyperpolicy.runs import CheckpointError, Run, RunInUseError, RunStopped, run_episodes, run_lock, zero_action
-from hyperpolicy.utils.config import config_from_dict
+from hyperpolicy.utils.config import check_field_types, config_from_dict
 from hyperpolicy.utils.io import atomic_dir, atomic_write_json, torch_threads
 
 KIND = "expert"
@@ -72,6 +72,7 @@ class ExpertsConfig:
     """Task config fields changed from the task's defaults (e.g. {"episode_length": 500})."""
 
     def __post_init__(self):
+        check_field_types(self)  # a string where a number belongs is named, not compared with '<='
         for f in ("steps_per_robot", "episodes", "checkpoint_every"):
             if not isinstance(getattr(self, f), int) or getattr(self, f) <= 0:
                 raise ValueError(f"ExpertsConfig.{f} must be a positive integer, got {getattr(self, f)!r}")

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 from hyperpolicy.morphology.design.mutations import make_mutants
 from hyperpolicy.morphology.tree import Morphology
+from hyperpolicy.utils.config import check_field_types
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,7 @@ class PDConfig:
     """Seed of the mutations."""
 
     def __post_init__(self):
+        check_field_types(self)  # a string where a number belongs is named, not compared with '<'
         if self.variants_per_robot < 0:
             raise ValueError(f"PDConfig.variants_per_robot must be >= 0, got {self.variants_per_robot}")
         if not 1 <= self.min_mutations <= self.max_mutations <= 3:

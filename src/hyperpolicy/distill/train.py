@@ -115,7 +115,10 @@ def _distill(cfg: DistillConfig, out: str | Path, resume: bool, log: Callable[[s
         # ------------------------------------------------------------------------------ SETUP
         if resume:
             cfg = _saved_config(rd)
-        elif rd.has_checkpoint():  # (rank 0 checked it, and took over a failed start, in training_run)
+            _check_saved_data(rd, cfg)
+        else:  # paths stored resolved: a resume from another folder reads the same data
+            cfg = cfg.with_resolved_paths()
+        if not resume and rd.has_checkpoint():  # (rank 0 checked it, and took over a failed start, in training_run)
             raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
         torch.manual_seed(cfg.seed)
         data = load_dataset(cfg.data, chunks=cfg.chunks)
@@ -141,7 +144,9 @@ def _distill(cfg: DistillConfig, out: str | Path, resume: bool, log: Callable[[s
         epoch, history = 0, []
         if resume:
             ckpt = load_checkpoint(out)
-            load_model_weights(student, ckpt["model"], str(ckpt["path"]))
+            _check_recorded_architecture(rd, pcfg)
+            load_model_weights(student, ckpt["model"], str(ckpt["path"]), config=pcfg,
+                               config_where=f"{rd.config_path} (fields student, student_overrides)")
             optimizer_from_tensors(optimizer, ckpt["optimizer"], ckpt["optimizer_groups"])
             epoch = int(ckpt["state"]["epoch"])
             history = ckpt["state"].get("history", [])
@@ -288,6 +293,25 @@ def _saved_config(rd: RunDir) -> DistillConfig:
         raise CheckpointError(f"{rd.config_path}: invalid distillation config: {e}") from e
 
 
+def _check_recorded_architecture(rd: RunDir, built) -> None:
+    """Refuse to resume a run whose ``config.json`` records a ``policy_config`` other than the one its student and
+    ``student_overrides`` build on its data (an edited architecture field), naming the fields."""
+    from hyperpolicy.rl.ppo import check_recorded_architecture
+
+    check_recorded_architecture(rd, rd.read_config().get("policy_config"), built)
+
+
+def _check_saved_data(rd: RunDir, cfg: DistillConfig) -> None:
+    """Refuse to resume a run whose recorded dataset is not there (a relative path that runs of older versions
+    stored as typed, resolved from another working directory; or a dataset moved away), naming the field."""
+    data = Path(cfg.data).expanduser()
+    if not (data / "manifest.json").is_file():
+        how = (f"a relative path, resolved from the working directory {Path.cwd()}" if not data.is_absolute()
+               else "no distillation dataset there now")
+        raise CheckpointError(f"{rd.config_path}: data: {cfg.data!r} holds no distillation dataset ({how}); run "
+                              f"from the folder the run was started in, or put the dataset back")
+
+
 def student_run(cfg: DistillConfig, student: StudentPolicy, norm: RunningNormalizer | None, bounds: ContextBounds,
                 path: str | Path, epoch: int, manifest: dict) -> Run:
     """A :class:`Run` of a distilled student; ``manifest``: the data manifest summary (task, teacher)."""
@@ -313,7 +337,8 @@ def load_student(run: str | Path, checkpoint: str | None = None) -> Run:
     if "log_std" not in ckpt["model"]:
         raise CheckpointError(f"{ckpt['path']}: model.safetensors has no 'log_std'")
     student = StudentPolicy(raw["policy"], pcfg, ckpt["model"]["log_std"])
-    load_model_weights(student, ckpt["model"], str(ckpt["path"]))
+    load_model_weights(student, ckpt["model"], str(ckpt["path"]), config=pcfg,
+                       config_where=f"{rd.config_path} (field policy_config)")
     student.eval()
     norm = RunningNormalizer.from_tensors(ckpt["extra"], "obs/", str(ckpt["path"]))
     manifest_path = rd.path / DATA_MANIFEST

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from hyperpolicy.envs.locomotion.tasks import LocomotionConfig, make_task_config
+from hyperpolicy.utils.config import check_dict_types, check_field_types
 from hyperpolicy.utils.config import config_from_dict as from_dict
 
 
@@ -78,6 +79,7 @@ class PPOConfig:
     1.4-1.6x faster updates for the cpu Transformers (docs/design.md); for long runs only."""
 
     def __post_init__(self):
+        check_field_types(self)  # a string where a number belongs is named, not compared with '<='
         for f in ("total_steps", "num_envs", "rollout_steps", "epochs", "minibatch_size", "checkpoint_every"):
             if getattr(self, f) <= 0:
                 raise ValueError(f"PPOConfig.{f} must be positive, got {getattr(self, f)}")
@@ -149,6 +151,7 @@ class TrainConfig:
         if not self.robots:
             raise ValueError("TrainConfig.robots: the training pool is empty")
         object.__setattr__(self, "robots", tuple(str(r) for r in self.robots))
+        check_field_types(self)  # a string where a number belongs is named, not compared with '<='
         make_task_config(self.task, self.task_overrides)  # checked here: an unknown task or key is an error now
 
     @property
@@ -163,11 +166,19 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+    def from_dict(cls, d: dict[str, Any], what: str | None = None) -> TrainConfig:
+        """``what`` (the file, say): checked field types first, a wrong one named "{what}: [ppo: ]field 'f' must
+        be ..."."""
         d = dict(d)
+        if what is not None:
+            check_dict_types(cls, d, what)
+            if isinstance(d.get("ppo"), dict):
+                check_dict_types(PPOConfig, d["ppo"], f"{what}: ppo")
         if "ppo" in d:
-            d["ppo"] = from_dict(PPOConfig, d["ppo"])
-        return from_dict(cls, d)
+            if not isinstance(d["ppo"], dict):
+                raise ValueError(f"{what or cls.__name__}: field 'ppo' must be an object, got {d['ppo']!r}")
+            d["ppo"] = from_dict(PPOConfig, d["ppo"], f"{what}: ppo" if what else None)
+        return from_dict(cls, d, what)
 
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:

@@ -48,9 +48,10 @@ def load_train_config(run: str | Path | RunDir) -> tuple[TrainConfig, dict | Non
     raw = rd.require_kind(KIND, "a PPO training run")
     policy_cfg = raw.pop("policy_config", None)
     try:
-        cfg = TrainConfig.from_dict(raw)
+        cfg = TrainConfig.from_dict(raw, str(rd.config_path))
     except (TypeError, ValueError, KeyError) as e:
-        raise CheckpointError(f"{rd.config_path}: invalid run config: {e}") from e
+        msg = str(e) if str(e).startswith(str(rd.config_path)) else f"{rd.config_path}: invalid run config: {e}"
+        raise CheckpointError(msg) from e
     return dataclasses.replace(cfg, robots=tuple(rd.resolve_path(r) for r in cfg.robots)), policy_cfg
 
 
@@ -68,7 +69,8 @@ def load_run(run: str | Path, checkpoint: str | None = None, log: Callable[[str]
         raise CheckpointError(f"{rd.config_path}: invalid run config: {e}") from e
     policy = cls(pcfg)
     ckpt = load_checkpoint(rd.path, checkpoint, **({"log": log} if log else {}))
-    load_model_weights(policy, ckpt["model"], str(ckpt["path"]))
+    load_model_weights(policy, ckpt["model"], str(ckpt["path"]), config=pcfg,
+                       config_where=f"{rd.config_path} (field policy_config)")
     policy.eval()
     norm = RunningNormalizer.from_tensors(ckpt["extra"], "obs/", str(ckpt["path"])) if cfg.ppo.normalize_obs else None
     bounds = ContextBounds.load(rd.context_bounds_path)

@@ -95,6 +95,56 @@ def policy_config_for(cfg: TrainConfig, env: BatchedLocomotionEnv):
     return make_config(cfg.policy, cfg.preset, **{**dims, **cfg.policy_overrides})
 
 
+def check_recorded_architecture(rd: RunDir, recorded: dict | None, built) -> None:
+    """Refuse to resume a run whose ``config.json`` records a ``policy_config`` other than the one ``built`` from
+    its other fields (for a PPO run its policy, preset and ``policy_overrides``): an edited architecture field,
+    whose weights do not fit; the message names the fields."""
+    if recorded is None:
+        return
+    if not isinstance(recorded, dict):
+        raise CheckpointError(f"{rd.config_path}: field 'policy_config' must be an object")
+    own = built.to_dict()
+    # fields of both only: a run of an older version records no field added since (nor compares one removed)
+    differ = sorted(k for k in set(own) & set(recorded) if _plain(recorded[k]) != _plain(own[k]))
+    if differ:
+        shown = ", ".join(f"{k} = {_show(recorded[k])} recorded vs {_show(own[k])} built" for k in differ[:5])
+        raise CheckpointError(f"{rd.config_path}: policy_config does not match the architecture that the run's "
+                              f"other fields build ({shown}): one of them was edited after the run started, and the "
+                              f"checkpoints' weights fit only the architecture it was trained with; restore the edited "
+                              f"field")
+
+
+def _plain(value):
+    """JSON-comparable form of a config value (tuples and lists alike)."""
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def _show(value) -> str:
+    import json
+
+    return json.dumps(_plain(value))
+
+
+def _extend_budget(rd: RunDir, cfg: TrainConfig, total_steps: int, main: bool,
+                   log: Callable[[str], None]) -> tuple[TrainConfig, PPOConfig]:
+    """The run's config with budget ``total_steps`` (rank 0 writes it into ``RUN/config.json``)."""
+    import dataclasses
+
+    ppo = dataclasses.replace(cfg.ppo, total_steps=total_steps)
+    if main:
+        raw = rd.read_config()
+        kind = raw.pop("kind", KIND)
+        raw["ppo"] = {**raw["ppo"], "total_steps": total_steps}
+        rd.write_config(kind, raw)
+        log(f"--total-steps: the run's budget is now {total_steps} steps ({ppo.iterations(dist_info()[1])} "
+            f"iterations; it was {cfg.ppo.total_steps})")
+    return dataclasses.replace(cfg, ppo=ppo), ppo
+
+
 def fit_context_bounds(cfg: TrainConfig) -> ContextBounds:
     """Context bounds of the training robots: every env of the run (and its zero-shot evaluations)
     scales morphology context with these."""
@@ -120,18 +170,22 @@ def lr_at(it: int, cfg, world: int = 1) -> float:
 
 
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, log: Callable[[str], None] = print,
-          max_iterations: int | None = None, checkpoint: str | None = None, progress: bool = True) -> Path:
+          max_iterations: int | None = None, checkpoint: str | None = None, progress: bool = True,
+          total_steps: int | None = None) -> Path:
     """Train ``cfg`` into run directory ``out``; returns it. ``resume`` continues from its newest intact
-    checkpoint (or from ``checkpoint``, a name in ``RUN/checkpoints``), with the config saved in the run.
+    checkpoint (or from ``checkpoint``, a name in ``RUN/checkpoints``), with the config saved in the run;
+    ``total_steps`` (with ``resume``) gives the run a new budget. A resume changes nothing of the run (newer
+    checkpoints set aside, metrics rows dropped, the budget in ``config.json``) before the checkpoint, the recorded
+    architecture and the env state have all loaded.
     ``progress``: a tqdm bar over the iterations with the ETA on stderr while it is a terminal
     (:func:`progress_bar`; the per-iteration log lines are the same either way).
     Rank 0 holds the run folder's lock throughout (:func:`training_run`: a new run that fails before its first
     checkpoint leaves nothing behind, and takes over a folder that such a failure left); SIGTERM ends the run after
     the current iteration with a checkpoint (:class:`RunStopped`)."""
     if int(os.environ.get("RANK", "0")) != 0:  # torchrun: rank 0 alone writes (and locks) the run
-        return _train(cfg, out, resume, log, max_iterations, checkpoint, False)
+        return _train(cfg, out, resume, log, max_iterations, checkpoint, False, total_steps)
     with training_run(out, "PPO run", resume, log):
-        return _train(cfg, out, resume, log, max_iterations, checkpoint, progress)
+        return _train(cfg, out, resume, log, max_iterations, checkpoint, progress, total_steps)
 
 
 def progress_bar(total: int, initial: int, desc: str, unit: str, enabled: bool, **kw) -> tqdm:
@@ -155,7 +209,7 @@ def above_bar(log: Callable[[str], None], bar: tqdm) -> Callable[[str], None]:
 
 
 def _train(cfg: TrainConfig, out: str | Path, resume: bool, log: Callable[[str], None],
-           max_iterations: int | None, checkpoint: str | None, progress: bool) -> Path:
+           max_iterations: int | None, checkpoint: str | None, progress: bool, total_steps: int | None = None) -> Path:
     from torch.utils.tensorboard import SummaryWriter
 
     rd = RunDir(out)
@@ -168,23 +222,19 @@ def _train(cfg: TrainConfig, out: str | Path, resume: bool, log: Callable[[str],
         log = _silent
     # ---------------------------------------------------------------------------------- SETUP
     if resume:
-        saved, _ = load_train_config(rd)  # the architecture comes from the run, never from flags
+        saved, saved_policy = load_train_config(rd)  # the architecture comes from the run, never from flags
         if saved.to_dict() != cfg.to_dict():
             log(f"resume: using the config saved in {rd.config_path}")
         cfg, p = saved, saved.ppo
         ckpt = load_checkpoint(out, checkpoint, log=log)
     elif rd.has_checkpoint():  # (rank 0 checked it, and took over a failed start, in training_run)
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-    barrier()  # every rank has read the run before rank 0 changes it
-    if resume and main:
-        set_aside = rd.set_aside_checkpoints_after(ckpt["path"].name)  # the next save writes their names again
-        if set_aside:
-            log(f"resume from {ckpt['path'].name}: set aside the newer checkpoint(s) {', '.join(set_aside)}")
-        rd.truncate_metrics(ckpt["state"]["iteration"])  # rows the interrupted process logged after it
     torch.manual_seed(cfg.seed)  # the same initial policy on every rank
     bounds = ContextBounds.load(rd.context_bounds_path) if resume else fit_context_bounds(cfg)
     env = make_env(cfg, bounds)
     policy: ActorCritic = build_policy(cfg.policy, policy_config_for(cfg, env))
+    if resume:
+        check_recorded_architecture(rd, saved_policy, policy.config)
     optimizer = torch.optim.Adam(policy.parameters(), lr=p.lr, eps=p.adam_eps)
     obs_norm = RunningNormalizer(env.observation_shape(OBS_PROPRIO), clip=10.0)
     ret_norm = ReturnNormalizer(p.num_envs, p.gamma)
@@ -198,7 +248,8 @@ def _train(cfg: TrainConfig, out: str | Path, resume: bool, log: Callable[[str],
     if not resume and cfg.init_weights is not None:
         obs_norm = _init_weights(policy, cfg.init_weights, obs_norm)
     if resume:
-        load_model_weights(policy, ckpt["model"], str(ckpt["path"]))
+        load_model_weights(policy, ckpt["model"], str(ckpt["path"]), config=policy.config,
+                           config_where=f"{rd.config_path} (fields policy, preset, policy_overrides)")
         if ckpt["optimizer_groups"]:
             optimizer_from_tensors(optimizer, ckpt["optimizer"], ckpt["optimizer_groups"])
         else:  # a packed run (rl.evaluate.pack_run) ships weights only
@@ -218,6 +269,15 @@ def _train(cfg: TrainConfig, out: str | Path, resume: bool, log: Callable[[str],
         obs = env.current_observation()
         if not np.isnan(ep_len_ema).all() and p.balanced_sampling and start_it >= p.balance_warmup_iters:
             env.set_sampling_weights(_balanced_weights(ep_len_ema))
+    barrier()  # every rank has read the run and its checkpoint before rank 0 changes it
+    if resume and total_steps is not None and total_steps != p.total_steps:
+        cfg, p = _extend_budget(rd, cfg, total_steps, main, log)
+    if resume and main:
+        set_aside = rd.set_aside_checkpoints_after(ckpt["path"].name)  # the next save writes their names again
+        if set_aside:
+            log(f"resume from {ckpt['path'].name}: set aside the newer checkpoint(s) {', '.join(set_aside)}")
+        rd.truncate_metrics(ckpt["state"]["iteration"])  # rows the interrupted process logged after it
+    if resume:
         log(f"resumed {out} at iteration {start_it} ({global_step} steps)")
     elif main:
         # the run keeps copies of its robots, named relative to it: it still resolves them after it moves

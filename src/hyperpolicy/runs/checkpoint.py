@@ -14,13 +14,15 @@ Layout of one checkpoint (where it sits in a run directory: :mod:`hyperpolicy.ru
 :meth:`RunDir.is_complete` reads it.
 
 A truncated or corrupt file fails the hash check with a :class:`CheckpointError` naming it; a failed
-write never touches the previous checkpoint or the ``last`` pointer. Loading a *run* (rather than one
+write never touches the previous checkpoint or the ``last`` pointer, and raises
+:class:`~hyperpolicy.utils.io.WriteError` naming the file (a full disk is said so). Loading a *run* (rather than one
 named checkpoint) falls back to the newest intact checkpoint when the newest is corrupt, and says so in
 one line; every trainer's resume and every loader gets this from :func:`load_checkpoint`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -34,7 +36,7 @@ from safetensors.torch import load_file, save_file
 
 from hyperpolicy.runs.errors import CheckpointError
 from hyperpolicy.runs.layout import STATE, RunDir
-from hyperpolicy.utils.io import atomic_dir, atomic_write_json, atomic_write_text, sha256_file
+from hyperpolicy.utils.io import WriteError, atomic_dir, atomic_write_text, sha256_file, writing
 
 FILES = ("model.safetensors", "optimizer.safetensors", "extra.safetensors", STATE)
 
@@ -75,18 +77,28 @@ def save_checkpoint(run_dir: str | os.PathLike, name: str, model: torch.nn.Modul
     for k, v in weights.items():
         if not torch.isfinite(v).all():
             raise CheckpointError(f"refusing to save {final}: parameter '{k}' has NaN/Inf values")
-    with atomic_dir(final) as tmp:
-        save_file({k: v.detach().contiguous() for k, v in weights.items()}, str(tmp / "model.safetensors"))
-        groups: list[dict] = []
-        opt_tensors: dict[str, torch.Tensor] = {}
-        if optimizer is not None:
-            opt_tensors, groups = optimizer_to_tensors(optimizer)
-        save_file({k: v.contiguous() for k, v in opt_tensors.items()}, str(tmp / "optimizer.safetensors"))
-        save_file({k: torch.as_tensor(np.asarray(v)).contiguous() if not torch.is_tensor(v) else v.contiguous()
-                   for k, v in extra.items()}, str(tmp / "extra.safetensors"))
-        (tmp / STATE).write_text(json.dumps({**state, "optimizer_param_groups": groups}))
-        atomic_write_json(tmp / "manifest.json", {f: sha256_file(tmp / f) for f in FILES})
-    atomic_write_text(rd.last_pointer, name + "\n")
+    groups: list[dict] = []
+    opt_tensors: dict[str, torch.Tensor] = {}
+    if optimizer is not None:
+        opt_tensors, groups = optimizer_to_tensors(optimizer)
+    files = {  # file -> how to write it (into the temporary folder)
+        "model.safetensors": lambda f: save_file({k: v.detach().contiguous() for k, v in weights.items()}, str(f)),
+        "optimizer.safetensors": lambda f: save_file({k: v.contiguous() for k, v in opt_tensors.items()}, str(f)),
+        "extra.safetensors": lambda f: save_file(
+            {k: torch.as_tensor(np.asarray(v)).contiguous() if not torch.is_tensor(v) else v.contiguous()
+             for k, v in extra.items()}, str(f)),
+        STATE: lambda f: f.write_text(json.dumps({**state, "optimizer_param_groups": groups})),
+    }
+    try:
+        with atomic_dir(final) as tmp:
+            for file, write in files.items():
+                with writing(final / file):  # a full disk: a WriteError naming the file (not its temporary folder)
+                    write(tmp / file)
+            with writing(final / "manifest.json"):  # (the folder's rename makes it atomic)
+                (tmp / "manifest.json").write_text(json.dumps({f: sha256_file(tmp / f) for f in FILES}, indent=2))
+        atomic_write_text(rd.last_pointer, name + "\n")
+    except WriteError as e:  # say what of the run is kept
+        raise _kept_after(e, rd) from e.__cause__
     existing = sorted(p for p in ckpt_root.iterdir() if p.is_dir() and not p.name.startswith("."))
     for old in existing[:-keep] if keep > 0 else []:
         if old.name != name:
@@ -94,6 +106,19 @@ def save_checkpoint(run_dir: str | os.PathLike, name: str, model: torch.nn.Modul
                 f.unlink()
             old.rmdir()
     return final
+
+
+def _kept_after(e: WriteError, rd: RunDir) -> WriteError:
+    """``e`` (a checkpoint that could not be written), saying which checkpoint of the run is kept."""
+    try:
+        last = rd.last_checkpoint()
+    except CheckpointError:
+        last = None
+    kept = (f"the run's last checkpoint {last.name} is kept (resume the run with --resume)" if last is not None
+            else "no checkpoint of this run was written")
+    err = WriteError(f"{e}; {kept}")
+    err.errno = e.errno
+    return err
 
 
 def resolve(run_or_ckpt: str | os.PathLike) -> Path:
@@ -188,11 +213,46 @@ def weights_mismatch(own: dict[str, torch.Tensor], tensors: dict[str, torch.Tens
     return f"missing {missing[:5]}, unexpected {unexpected[:5]}, shape saved vs built {wrong[:3]}"
 
 
+def architecture_mismatch(config: Any, wrong: list[tuple[str, tuple[int, ...], tuple[int, ...]]],
+                          where: str = "the run's config.json policy_config") -> str:
+    """The message for saved weights whose shapes (``wrong``: name, saved, built) differ from what the policy
+    ``config`` (a dataclass, read from ``where``) builds: the first tensors, and the config fields whose value is a
+    size the built tensors have and the saved ones lack (the field that was changed is among them)."""
+    built_dims, saved_dims = set(), set()
+    for _, saved, built in wrong:
+        for a, b in zip(saved, built):
+            if a != b:
+                saved_dims.add(a)
+                built_dims.add(b)
+        if len(saved) != len(built):
+            built_dims.update(built)
+    fields = []
+    for f in dataclasses.fields(config) if dataclasses.is_dataclass(config) else ():
+        v = getattr(config, f.name)
+        values = v if isinstance(v, tuple | list) else (v,)
+        if any(isinstance(x, int) and not isinstance(x, bool) and x in built_dims for x in values):
+            fields.append(f"{f.name} = {json.dumps(list(v) if isinstance(v, tuple) else v)}")
+    shown = ", ".join(f"{k} {list(a)} saved vs {list(b)} built" for k, a, b in wrong[:3])
+    more = f" (and {len(wrong) - 3} more)" if len(wrong) > 3 else ""
+    hint = (f"; fields with a built size: {', '.join(fields)} (one of them differs from the value the weights were "
+            f"trained with)" if fields else "")
+    return (f"the weights do not fit the {type(config).__name__} of {where}: {shown}{more}{hint}; the architecture "
+            f"must stay as trained")
+
+
 def load_model_weights(model: torch.nn.Module, tensors: dict[str, torch.Tensor], source: str,
-                       expected: Iterable[str] | None = None) -> None:
+                       expected: Iterable[str] | None = None, config: Any = None,
+                       config_where: str = "the run's config.json policy_config") -> None:
     """Load ``tensors`` into ``model``; ``CheckpointError`` naming ``source`` unless they are exactly the model's
     state dict, or exactly ``expected`` (a subset of its keys: an adapted VLA's weights without the frozen base,
-    which keeps what it has)."""
+    which keeps what it has). ``config``: the policy config the model was built from (read from ``config_where``);
+    tensors of other shapes then name its fields that may have changed (:func:`architecture_mismatch`)."""
+    if config is not None:
+        own = model.state_dict()
+        wrong = [(k, tuple(tensors[k].shape), tuple(v.shape)) for k, v in own.items()
+                 if k in tensors and tuple(tensors[k].shape) != tuple(v.shape)]
+        if wrong:
+            raise CheckpointError(f"{source}: {architecture_mismatch(config, wrong, config_where)}")
     if expected is not None:
         want = set(expected)
         missing = sorted(want - set(tensors))

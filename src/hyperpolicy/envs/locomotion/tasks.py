@@ -34,7 +34,7 @@ from hyperpolicy.envs.locomotion.terrain import (
     Terrain,
     VariableTerrain,
 )
-from hyperpolicy.utils.config import config_from_dict
+from hyperpolicy.utils.config import check_field_types, config_from_dict
 
 
 class SimState(Protocol):
@@ -93,6 +93,7 @@ class LocomotionConfig:
     """Weight of the ``ctrl`` reward term -ctrl_cost * sum(action^2) (0 in the reference)."""
 
     def __post_init__(self):
+        check_field_types(self)  # a string where a number belongs is named, not compared with '<='
         _positive(self, "frame_skip", "timestep", "episode_length", "max_limbs", "max_joints")
         if not 0.0 <= self.fall_ratio < 1.0:
             raise ValueError(f"config field 'fall_ratio': must be in [0, 1), got {self.fall_ratio!r}")
