@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -245,6 +246,11 @@ def distill_cmd(args) -> int:
         rd = RunDir(out)
         if not rd.exists():
             raise CLIError(f"--resume: {out} holds no run (no {rd.config_path.name})")
+        if int(os.environ.get("RANK", "0")) == 0:  # before reading it: another writer is the likelier story
+            from hyperpolicy.distill.train import WHAT
+            from hyperpolicy.runs.lock import check_free
+
+            check_free(rd.path, WHAT)
         if rd.never_checkpointed():  # a failed start: nothing to continue
             raise CLIError(f"--resume: {rd.no_checkpoint_message()}")
         cfg = DistillConfig.load(rd.config_path)

@@ -18,6 +18,7 @@ import json
 from pathlib import Path
 
 from hyperpolicy.cli import CLIError
+from hyperpolicy.cli.options import check_run_out
 from hyperpolicy.cli.train import CONFIG_HELP, config_file_fields, json_arg
 from hyperpolicy.runs.layout import RunDir
 
@@ -160,27 +161,6 @@ def check_finite(values: dict, flags=None, what: str | None = None) -> None:
         if bad is not None:
             where = flags.fields[name] if flags is not None else what
             raise CLIError(f"{where}: field '{name}' must be a finite number, got {bad}")
-
-
-def dataset_folder_of(path: Path) -> Path | None:
-    """The dataset folder (one holding ``meta/info.json``) that ``path`` is or lies in, else None."""
-    from hyperpolicy.data.lerobot import INFO_PATH
-
-    p = path.expanduser().resolve()
-    for folder in (p, *p.parents):
-        if (folder / INFO_PATH).is_file():
-            return folder
-    return None
-
-
-def check_run_out(out: Path) -> None:
-    """Refuse a run ``--out`` that is a dataset folder or lies inside one: the run's files would mix with the
-    dataset's."""
-    ds = dataset_folder_of(out)
-    if ds is not None:
-        where = "is" if ds == out.expanduser().resolve() else f"lies inside {ds}, which is"
-        raise CLIError(f"--out {out}: {where} a demonstration dataset (it holds meta/info.json); choose a run folder "
-                       f"outside it")
 
 
 def resume_data(args, rd: RunDir, saved: str) -> str | None:

@@ -62,6 +62,8 @@ from hyperpolicy.utils.io import atomic_write_json, portable_path
 from hyperpolicy.utils.precision import autocast
 
 KIND = "distill"
+WHAT = "distillation run"
+"""How messages name a run of this trainer (its lock, and :meth:`RunDir.holds_run_message`)."""
 REPORT_EVERY_S = 15.0
 DATA_MANIFEST = "data_manifest.json"
 
@@ -98,7 +100,7 @@ def distill(cfg: DistillConfig, out: str | Path, resume: bool = False, log: Call
     way)."""
     if int(os.environ.get("RANK", "0")) != 0:
         return _distill(cfg, out, resume, log, max_epochs, False)
-    with training_run(out, "distillation run", resume, log, extra=(DATA_MANIFEST,)):
+    with training_run(out, WHAT, resume, log, extra=(DATA_MANIFEST,)):
         return _distill(cfg, out, resume, log, max_epochs, progress)
 
 
@@ -119,7 +121,7 @@ def _distill(cfg: DistillConfig, out: str | Path, resume: bool, log: Callable[[s
         else:  # paths stored resolved: a resume from another folder reads the same data
             cfg = cfg.with_resolved_paths()
         if not resume and rd.has_checkpoint():  # (rank 0 checked it, and took over a failed start, in training_run)
-            raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+            raise FileExistsError(rd.holds_run_message(WHAT))
         torch.manual_seed(cfg.seed)
         data = load_dataset(cfg.data, chunks=cfg.chunks)
         m = data.manifest
