@@ -675,7 +675,8 @@ def _met(m: bool | None) -> str:
 def vision_lines(res: dict, variants: list[str], cached: bool) -> list[str]:
     """The page's sentence on a pretrained vision encoder (``vision_dir``): which folder, frozen or fine-tuned at
     which LR scale, cached or not; none when every run trained its encoder from scratch."""
-    configs = [next(iter(res[v]["seeds"].values()))["config"]["policy_config"] for v in variants if res[v]["seeds"]]
+    configs = [next(iter(res[v]["seeds"].values())).get("config", {}).get("policy_config", {}) for v in variants
+               if res[v].get("seeds")]
     dirs = sorted({c["vision_dir"] for c in configs if c.get("vision_dir")})
     if not dirs:
         return []

@@ -154,10 +154,10 @@ def check_finite(values: dict, flags=None, what: str | None = None) -> None:
     """``CLIError`` naming the flag (of ``flags``, a ``ConfigFlags``) or the option ``what`` (a JSON object's), and
     the field, of the first NaN or infinite number in ``values`` (field -> value): ``--text-noise nan`` is named as
     itself, not as the ``policy_overrides`` it lands in."""
-    from hyperpolicy.utils.config import _non_finite
+    from hyperpolicy.utils.config import non_finite
 
     for name, value in values.items():
-        bad = _non_finite(value)
+        bad = non_finite(value)
         if bad is not None:
             where = flags.fields[name] if flags is not None else what
             raise CLIError(f"{where}: field '{name}' must be a finite number, got {bad}")

@@ -110,7 +110,7 @@ def _non_finite_field(data: dict[str, Any], prefix: str = "") -> tuple[str, floa
             if found is not None:
                 return found
         else:
-            bad = _non_finite(v)
+            bad = non_finite(v)
             if bad is not None:
                 return f"{prefix}{k}", bad
     return None
@@ -129,20 +129,20 @@ def config_from_dict(cls: type[T], data: dict[str, Any], what: str | None = None
     if unknown:
         raise ValueError(f"{what or cls.__name__}: unknown config key(s) {unknown}; valid keys: {sorted(valid)}")
     for k, v in data.items():  # NaN/inf pass most range checks (nan < 0 is False) and are not strict JSON
-        bad = _non_finite(v)
+        bad = non_finite(v)
         if bad is not None:
             raise ValueError(f"{what or cls.__name__}: field '{k}' must be a finite number, got {bad}")
     return cls(**{k: _tuples(v) for k, v in data.items()})
 
 
-def _non_finite(v: Any) -> float | None:
+def non_finite(v: Any) -> float | None:
     """The first NaN or infinite float in ``v`` (a number, or nested lists/tuples/dicts of them), else None."""
     if isinstance(v, float) and not math.isfinite(v):
         return v
     if isinstance(v, list | tuple):
-        return next((b for b in map(_non_finite, v) if b is not None), None)
+        return next((b for b in map(non_finite, v) if b is not None), None)
     if isinstance(v, dict):
-        return next((b for b in map(_non_finite, v.values()) if b is not None), None)
+        return next((b for b in map(non_finite, v.values()) if b is not None), None)
     return None
 
 

@@ -60,7 +60,7 @@ from hyperpolicy.runs import (
 from hyperpolicy.runs.checkpoint import optimizer_from_tensors
 from hyperpolicy.runs.layout import LEROBOT
 from hyperpolicy.runs.lock import RunStopped, StopRequest
-from hyperpolicy.utils.config import _non_finite, check_field_types, config_from_dict
+from hyperpolicy.utils.config import check_field_types, config_from_dict, non_finite
 from hyperpolicy.utils.dist import (
     average_gradients,
     barrier,
@@ -205,7 +205,7 @@ class VLATrainConfig:
         overrides = data.get("policy_overrides")
         if isinstance(overrides, dict):  # a NaN in it names its own field, not 'policy_overrides'
             for k, v in overrides.items():
-                bad = _non_finite(v)
+                bad = non_finite(v)
                 if bad is not None:
                     raise ValueError(f"{what or cls.__name__}: field 'policy_overrides.{k}' must be a finite "
                                      f"number, got {bad}")
