@@ -137,7 +137,9 @@ def rows() -> list[tuple[str, str, str, str, str]]:
         hv = m["hypervla"]
         ci = hv.get("mean_success_ci") if name == "hypervla_pretrained.json" else None
         others = ", ".join(
-            f"{k.replace('_', '-')} {m[k]['mean_success']:.2f}" for k in ("monolithic", "base", "task_cnn") if k in m)
+            f"{k.replace('_', '-')} {m[k]['mean_success']:.2f}"
+            + (f" ({m[k]['seeds_done']} seeds)" if m[k].get("seeds_done", hv["seeds_done"]) != hv["seeds_done"] else "")
+            for k in ("monolithic", "base", "task_cnn") if k in m)
         out.append((
             "HyperVLA", f"Meta-World MT10 success, {obs}, {hv['seeds_done']} seeds",
             f"{hv['mean_success']:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else
