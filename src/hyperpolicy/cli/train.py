@@ -12,7 +12,7 @@ from hyperpolicy.cli import CLIError
 from hyperpolicy.cli.options import positive_int
 from hyperpolicy.morphology.design.robotset import robot_files
 from hyperpolicy.runs.layout import RunDir
-from hyperpolicy.utils.config import CONFIG_SUFFIXES, json_object, read_config_file
+from hyperpolicy.utils.config import CONFIG_SUFFIXES, json_object, json_plain, json_show, read_config_file
 
 DEFAULTS = {"task": "flat", "preset": "cpu", "seed": 0}
 """Values of the run-defining options when a new run does not give them (with --resume: the run's)."""
@@ -349,14 +349,15 @@ def check_resume_flags(args, cfg: TrainConfig, rd: RunDir) -> int | None:
         ("--policy-config", flags["policy"], lambda: flags["policy"].values(args, cfg.policy), saved_policy),
         ("--task-config", flags["task"], lambda: flags["task"].values(args, cfg.task), dataclasses.asdict(task_cfg)),
     )
-    given = [(f"--{k} {_show(getattr(args, k))}", k, getattr(args, k), getattr(cfg, k))
+    given = [(f"--{k} {json_show(getattr(args, k))}", k, getattr(args, k), getattr(cfg, k))
              for k in ("policy", "task", "seed", "preset")
              if getattr(args, k) is not None]  # (option as given, field, given value, the run's value)
     try:
         for json_option, fl, flag_values, saved in sources:
             given += [(f"{json_option} '{json.dumps({k: v})}'", k, v, saved.get(k, _MISSING))
                       for k, v in json_arg(getattr(args, json_option[2:].replace("-", "_")), json_option).items()]
-            given += [(f"{fl.fields[k]} {_show(v)}", k, v, saved.get(k, _MISSING)) for k, v in flag_values().items()]
+            given += [(f"{fl.fields[k]} {json_show(v)}", k, v, saved.get(k, _MISSING))
+                      for k, v in flag_values().items()]
     except ConfigFlagError as e:
         raise CLIError(str(e)) from e
     total_steps = None
@@ -366,8 +367,8 @@ def check_resume_flags(args, cfg: TrainConfig, rd: RunDir) -> int | None:
             continue
         if saved is _MISSING:
             raise CLIError(f"{option}: '{name}' is not a field of the run's config ({rd.config_path})")
-        if _plain(value) != _plain(saved):
-            raise CLIError(f"{option} conflicts with the run's config ({name} = {_show(saved)} in "
+        if json_plain(value) != json_plain(saved):
+            raise CLIError(f"{option} conflicts with the run's config ({name} = {json_show(saved)} in "
                            f"{rd.config_path}); with --resume the run's config is used (only --total-steps may "
                            f"change, to extend the run)")
     if args.robots is not None:
@@ -379,19 +380,6 @@ def check_resume_flags(args, cfg: TrainConfig, rd: RunDir) -> int | None:
 
 
 _MISSING = object()
-
-
-def _plain(value):
-    """JSON-comparable form of a config value (tuples and lists alike)."""
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    return value
-
-
-def _show(value) -> str:
-    return json.dumps(_plain(value))
 
 
 def check_budget(rd: RunDir, cfg: TrainConfig, total_steps: int) -> None:

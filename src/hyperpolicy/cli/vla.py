@@ -21,6 +21,7 @@ from hyperpolicy.cli import CLIError
 from hyperpolicy.cli.options import check_run_out
 from hyperpolicy.cli.train import CONFIG_HELP, config_file_fields, json_arg
 from hyperpolicy.runs.layout import RunDir
+from hyperpolicy.utils.config import json_plain, json_show
 
 PATH_FIELDS = ("data", "pretrained", "init_from")
 """Training fields that name folders: stored absolute, so that ``--resume`` (and ``--pretrained``/``--init-from`` of a
@@ -222,13 +223,13 @@ def resume_config(args, rd: RunDir):
             continue  # resume_data
         if name in EXTENDABLE or name in CHEAP:
             changes[name] = value
-        elif _plain(value) != _plain(saved):
-            raise CLIError(f"{args.train_flags.fields[name]} {json.dumps(_plain(value))} conflicts with the run's "
-                           f"config ({name} = {json.dumps(_plain(saved))} in {rd.config_path}); with --resume the "
+        elif json_plain(value) != json_plain(saved):
+            raise CLIError(f"{args.train_flags.fields[name]} {json_show(value)} conflicts with the run's "
+                           f"config ({name} = {json_show(saved)} in {rd.config_path}); with --resume the "
                            f"run's config is used (only --steps may change, to extend the run)")
     for name, value in policy_given.items():
-        if name not in saved_policy or _plain(value) != _plain(saved_policy[name]):
-            raise CLIError(f"policy field '{name}' = {json.dumps(_plain(value))} conflicts with the run's policy "
+        if name not in saved_policy or json_plain(value) != json_plain(saved_policy[name]):
+            raise CLIError(f"policy field '{name}' = {json_show(value)} conflicts with the run's policy "
                            f"config in {rd.config_path}; the architecture comes from the run")
     if changes:
         if changes.get("steps", cfg.steps) < int(state.get("step", 0)):
@@ -238,12 +239,6 @@ def resume_config(args, rd: RunDir):
         except (TypeError, ValueError) as e:
             raise CLIError(str(e)) from e
     return cfg
-
-
-def _plain(value):
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    return value
 
 
 def train_cmd(args) -> int:

@@ -56,6 +56,7 @@ from hyperpolicy.runs import (
     training_run,
 )
 from hyperpolicy.runs.checkpoint import optimizer_from_tensors
+from hyperpolicy.utils.config import json_plain, json_show
 from hyperpolicy.utils.dist import (
     average_gradients,
     barrier,
@@ -105,28 +106,13 @@ def check_recorded_architecture(rd: RunDir, recorded: dict | None, built) -> Non
         raise CheckpointError(f"{rd.config_path}: field 'policy_config' must be an object")
     own = built.to_dict()
     # fields of both only: a run of an older version records no field added since (nor compares one removed)
-    differ = sorted(k for k in set(own) & set(recorded) if _plain(recorded[k]) != _plain(own[k]))
+    differ = sorted(k for k in set(own) & set(recorded) if json_plain(recorded[k]) != json_plain(own[k]))
     if differ:
-        shown = ", ".join(f"{k} = {_show(recorded[k])} recorded vs {_show(own[k])} built" for k in differ[:5])
+        shown = ", ".join(f"{k} = {json_show(recorded[k])} recorded vs {json_show(own[k])} built" for k in differ[:5])
         raise CheckpointError(f"{rd.config_path}: policy_config does not match the architecture that the run's "
                               f"other fields build ({shown}): one of them was edited after the run started, and the "
                               f"checkpoints' weights fit only the architecture it was trained with; restore the edited "
                               f"field")
-
-
-def _plain(value):
-    """JSON-comparable form of a config value (tuples and lists alike)."""
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    return value
-
-
-def _show(value) -> str:
-    import json
-
-    return json.dumps(_plain(value))
 
 
 def _extend_budget(rd: RunDir, cfg: TrainConfig, total_steps: int, main: bool,

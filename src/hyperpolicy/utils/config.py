@@ -388,3 +388,17 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return value
+
+
+def json_plain(value: Any) -> Any:
+    """JSON-comparable form of a config value: tuples and lists alike, recursively (dicts too)."""
+    if isinstance(value, list | tuple):
+        return [json_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: json_plain(v) for k, v in value.items()}
+    return value
+
+
+def json_show(value: Any) -> str:
+    """A config value as a message shows it: its JSON form (``[16, 16]``, not ``(16, 16)``)."""
+    return json.dumps(json_plain(value))

@@ -41,7 +41,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from hyperpolicy import keys
-from hyperpolicy.runs.checkpoint import weights_mismatch
+from hyperpolicy.runs.checkpoint import architecture_mismatch, weights_mismatch
 from hyperpolicy.runs.errors import CheckpointError
 from hyperpolicy.utils.config import check_field_types, config_from_dict
 from hyperpolicy.utils.io import atomic_path, atomic_write_json, sha256_file
@@ -495,32 +495,6 @@ class VLAPolicy(nn.Module):
             raise CheckpointError(f"{path}: weights do not fit the {cls.name} config in {CONFIG_FILE} ({mismatch})")
         policy.load_state_dict(tensors)
         return policy.eval()
-
-
-def architecture_mismatch(config: VLAConfig, wrong: list[tuple[str, tuple[int, ...], tuple[int, ...]]]) -> str:
-    """The message for weights of other shapes than the policy ``config`` builds: the first tensors (saved vs built)
-    and the config fields whose value is a size the built tensors have and the saved ones lack (the field that was
-    changed is among them)."""
-    built_dims, saved_dims = set(), set()
-    for _, saved, built in wrong:
-        for a, b in zip(saved, built):
-            if a != b:
-                saved_dims.add(a)
-                built_dims.add(b)
-        if len(saved) != len(built):
-            built_dims.update(built)
-    fields = []
-    for f in dataclasses.fields(config):
-        v = getattr(config, f.name)
-        values = v if isinstance(v, tuple | list) else (v,)
-        if any(isinstance(x, int) and not isinstance(x, bool) and x in built_dims for x in values):
-            fields.append(f"{f.name} = {v!r}")
-    shown = ", ".join(f"{k} {list(a)} saved vs {list(b)} built" for k, a, b in wrong[:3])
-    more = f" (and {len(wrong) - 3} more)" if len(wrong) > 3 else ""
-    hint = (f"; policy_config fields with a built size: {', '.join(fields)} (one of them differs from the value "
-            f"the weights were trained with)" if fields else "")
-    return (f"the weights do not fit the {type(config).__name__} of the run's config.json policy_config: {shown}{more}"
-            f"{hint}; the architecture must stay as trained")
 
 
 def read_pretrained_config(directory: str | os.PathLike) -> tuple[str, dict[str, Any]]:
