@@ -239,3 +239,92 @@ def test_within_10_percent_of_st_lora_is_judged_on_hyperlora_minus_0_9_st_lora()
     p["results"]["source"]["source"] = 0.5
     p["targets"] = {**p["targets"], "judged": {**t["judged"]}}
     assert "within 10 % of ST-LoRA at every K, HyperLoRA - 0.9 ST-LoRA: tie" in markdown(p)
+
+
+def _variant(tmp: Path, argv: list[str], name: str, *extra: str) -> list[str]:
+    """``argv`` on a copy of the fixture's work folder (its runs and evaluations), writing NAME's page to docs_NAME."""
+    import shutil
+
+    shutil.copytree(tmp / "work", tmp / f"work_{name}")
+    out = [*argv, *extra]
+    for flag, value in (("--work", tmp / f"work_{name}"), ("--docs", tmp / f"docs_{name}"),
+                        ("--json", tmp / f"out_{name}.json")):
+        out[out.index(flag) + 1] = str(value)
+    return out
+
+
+def test_only_runs_the_named_jobs_and_writes_no_page(bench, capsys):
+    tmp, argv, _ = bench
+    only = _variant(tmp, argv, "only", "--seeds", "2", "--only", "hyperlora_k1_s1")
+    work = tmp / "work_only"
+    source_evals = sorted((work / "eval").glob("source__*.json"))
+    before = {f: f.stat().st_mtime_ns for f in source_evals}
+    assert main(only) == 0
+    out = capsys.readouterr().out
+    assert (work / "runs" / "hyperlora_k1_s1").is_dir()
+    assert (work / "eval" / "hyperlora_k1_s1__adaptation.json").is_file()
+    assert not (work / "runs" / "mt-lora_k1_s1").exists() and "--only: the jobs are done" in out
+    assert {f: f.stat().st_mtime_ns for f in source_evals} == before  # the source's evaluation is not a job named
+    assert main([*only[:-1], "source"]) == 0  # 'source': the source's evaluation (another folder: evaluated anew)
+    assert len(source_evals) == 3 and all(f.stat().st_mtime_ns != before[f] for f in source_evals)
+    assert not (tmp / "docs_only").exists() and not (tmp / "out_only.json").exists()
+    for bad, named in (("hyperlora_k2_s0", "K of --shots 1"), ("hyperlora_k1_s2", "seed < --seeds 2"),
+                       ("lora_k1_s0", "a method of --methods"), ("nonsense", "'nonsense'")):
+        assert main([*only[:only.index("--only")], "--only", bad]) == 2
+        err = capsys.readouterr().err
+        assert f"--only: '{bad}' is not a job of this invocation" in err and named in err and "Traceback" not in err
+
+
+def test_finished_only_trains_nothing_and_counts_each_rows_seeds(bench, capsys):
+    tmp, argv, payload = bench
+    fin = _variant(tmp, argv, "fin", "--seeds", "2", "--finished-only")
+    assert main(fin) == 0
+    out = capsys.readouterr().out
+    work = tmp / "work_fin"
+    assert not any((work / "runs").glob("*_s1"))  # nothing trained: only seed 0 is finished
+    assert "hyperlora_k1_s1: not finished, left out (--finished-only)" in out
+    p = json.loads((tmp / "out_fin.json").read_text())
+    for m in METHODS:  # the finished seed 0 alone, as the fixture's one-seed benchmark
+        assert list(p["results"][m]["runs"]) == [f"{m}_k1_s0"] and p["results"][m]["k1"]["seeds"] == 1
+        assert p["results"][m]["k1"]["adaptation"] == payload["results"][m]["k1"]["adaptation"]
+    md = (tmp / "docs_fin" / "hyperlora.md").read_text()
+    k1 = p["results"]["hyperlora"]["k1"]
+    assert f"| HyperLoRA | 1 | {k1['adaptation']:.2f} [" in md and md.count(" | 1 |\n") == len(METHODS)
+    # a K with no finished run: left out of the table, its targets not judged
+    p["results"]["st-lora"]["k1"] = None
+    from hyperpolicy.bench.hyperlora import markdown, targets
+
+    t = targets(p["results"], METHODS, [1])
+    assert "hyperlora_within_10pct_of_st_lora_k1" not in t["judged"]
+    assert t["judged"]["hyperlora_within_10pct_of_st_lora_every_k"]["verdict"] is None
+    p["targets"] = t
+    p["results"]["source"]["source"] = 0.5  # a source that learned: the targets are judged on the page
+    text = markdown(p)
+    assert "| ST-LoRA | 1 | 0" not in text and "| MT-LoRA | 1 | 0" in text
+    assert "HyperLoRA - 0.9 ST-LoRA: not measured" in text
+    # no finished run at all: refused, naming the folder
+    import shutil
+
+    shutil.rmtree(work / "runs")
+    (work / "runs").mkdir()
+    shutil.copytree(tmp / "work" / "runs" / "source", work / "runs" / "source")
+    assert main(fin) == 2
+    err = capsys.readouterr().err
+    assert "--finished-only: no adaptation run is finished" in err and "Traceback" not in err
+
+
+def test_side_eval_episodes_sets_the_unseen_and_forgetting_groups_episodes(bench, capsys):
+    tmp, argv, payload = bench
+    side = _variant(tmp, argv, "side", "--side-eval-episodes", "2")
+    assert main(side) == 0
+    p = json.loads((tmp / "out_side.json").read_text())
+    assert p["settings"]["side_eval_episodes_per_task"] == 2 and p["settings"]["eval_episodes_per_task"] == 1
+    run = p["results"]["hyperlora"]["runs"]["hyperlora_k1_s0"]
+    assert [len(v) for v in run["adaptation_episodes"].values()] == [1]  # the adaptation tasks keep --eval-episodes
+    assert [len(v) for v in run["unseen_episodes"].values()] == [2] and \
+        [len(v) for v in run["source_episodes"].values()] == [2]
+    assert [len(v) for v in p["results"]["source"]["unseen_episodes"].values()] == [2]
+    assert "(2 episode(s) per task for these two groups)" in (tmp / "docs_side" / "hyperlora.md").read_text()
+    assert "episode(s) per task for these two groups" not in (tmp / "docs" / "hyperlora.md").read_text()
+    assert main([*side, "--side-eval-episodes", "0"]) == 2
+    assert "--side-eval-episodes must be >= 1, got 0" in capsys.readouterr().err

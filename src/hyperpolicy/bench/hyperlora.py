@@ -24,6 +24,15 @@ One command, resumable, every step reusing what an earlier invocation finished:
 
 Intervals that can rank methods need episodes: ``--eval-episodes 10`` (issue 25) rather than the default 1, which
 keeps the runtimes measured below (with 1 episode per task an interval holds the spread over seeds alone).
+``--side-eval-episodes N`` gives the unseen and forgetting groups their own (smaller) count. Evaluation is what
+costs on a CPU: a rendered 64 px Meta-World frame takes ~10 ms on llvmpipe (physics 0.2 ms, the policy ~5 ms), so an
+episode that fails takes ~3 s, and 10 episodes of 27 adaptation tasks ~13 min per run.
+
+Spreading one benchmark over processes or machines: ``--only source,hyperlora_k1_s0,...`` runs just those jobs
+(``source``: the source's evaluation; ``<method>_k<K>_s<seed>``: one adaptation run and its evaluations), in order,
+on the shared --work, and writes no page; several such invocations with the same settings (one per core, one per
+node) share the data, runs and evaluation caches. Then one invocation without ``--only`` writes the page, or with
+``--finished-only`` the page from the runs finished so far (trained nothing; each row counts its seeds).
 
 ``--obs state`` swaps the camera frame for the simulator's 39-D state (``VLAConfig.obs``, as bench hypervla): the
 source VLA is pretrained on it and every adapted method inherits it from its base (the demonstrations always record
@@ -46,6 +55,7 @@ the quickstart), so the default 2 seeds take about 70 min plus the source.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -165,6 +175,9 @@ class HyperLoRABenchConfig(BenchConfig):
     every adapted method)"""
     eval_episodes: int = 1
     """evaluation episodes per task"""
+    side_eval_episodes: int | None = None
+    """evaluation episodes per task of the unseen (zero-shot) and forgetting groups (None: --eval-episodes); fewer
+    than the adaptation tasks' keeps a ranking run affordable on a CPU, where a rendered episode costs ~3 s"""
     eval_seed: int = 1000
     """MT1 seed of the evaluation layouts"""
     eval_max_steps: int = 200
@@ -176,6 +189,13 @@ class HyperLoRABenchConfig(BenchConfig):
     """demonstration collection processes"""
     no_progress: bool = False
     """no progress bars"""
+    only: str | None = None
+    """comma list of jobs to run, in this order, writing no page: ``source`` (the source VLA's evaluation) and
+    ``<method>_k<K>_s<seed>`` (one adaptation run and its evaluation); one invocation per core or per machine on the
+    same --work, then one without --only writes the page"""
+    finished_only: bool = False
+    """train nothing: the page from the finished runs (an unfinished or missing run is left out; each row says how
+    many seeds it has)"""
 
     def __post_init__(self) -> None:
         parse_choices(self.methods, METHODS, "--methods", required=True)
@@ -185,6 +205,7 @@ class HyperLoRABenchConfig(BenchConfig):
         if not 0 <= self.ema_decay < 1:
             raise ValueError(f"--ema-decay must be in [0, 1), got {self.ema_decay}")
         self.at_least(0, "forgetting_tasks")
+        self.at_least(1, "side_eval_episodes")
         if not self.name or Path(self.name).name != self.name or self.name.startswith("."):
             raise ValueError(f"--name: expected a plain file stem (no folders), got {self.name!r}")
 
@@ -235,7 +256,10 @@ def task_groups(args) -> dict[str, tuple[str, ...]]:
 def evaluate(run_dir: Path, group: str, tasks: tuple[str, ...], args, work: Path, run, envs: dict
              ) -> dict[str, Any]:
     """Closed-loop success per task of one run on one task group (cached in WORK/eval while run and settings
-    match); with one worker in this process, on the envs of ``envs`` (made once for all runs)."""
+    match); with one worker in this process, on the envs of ``envs`` (made once for all runs). The unseen and
+    forgetting groups run ``--side-eval-episodes`` per task when it is set."""
+    if group != "adaptation" and args.side_eval_episodes is not None:
+        args = dataclasses.replace(args, eval_episodes=args.side_eval_episodes)
     return evaluate_cached(work / "eval" / f"{run_dir.name}__{group}.json", run_dir, run, tasks, args, envs=envs,
                            quiet=True, key={"run": str(run_dir)})
 
@@ -257,6 +281,40 @@ def cost(policy, n_adaptation: int) -> dict[str, Any]:
             "adapter_bytes": {str(t): policy.adapter_bytes(t) for t in tasks}, "rank": policy.config.rank}
 
 
+def adapt_and_evaluate(method: str, k: int, seed: int, args, work: Path, source_run: Path, target: Path, text,
+                       eval_groups: dict[str, tuple[str, ...]], envs: dict) -> dict[str, Any]:
+    """One ADAPT + EVAL job: run WORK/runs/<method>_k<K>_s<seed> trained (or reused / resumed) from ``source_run`` on
+    K demonstrations per task of ``target``, then evaluated on every group it can act on (cached). Returns its
+    entry: {run, steps, train_seconds, <group>, <group>_tasks, <group>_episodes}; a group it has no adapter for:
+    None."""
+    from hyperpolicy.vla.train import VLATrainConfig, load_vla_run
+
+    name = f"{method}_k{k}_s{seed}"
+    run_dir = work / "runs" / name
+    start = ({"policy": "monolithic", "init_from": str(source_run), "lr": args.full_ft_lr}
+             if method == FULL_FT else {"policy": method, "pretrained": str(source_run), "lr": args.lr})
+    cfg = VLATrainConfig.preset_config(
+        "cpu", data=str(target), **start,
+        policy_overrides=parse_overrides(args.policy_overrides, [method], args.obs)[method], episodes_per_task=k,
+        seed=seed, steps=args.steps, batch_size=args.batch_size, warmup_steps=min(50, max(1, args.steps // 10)),
+        ema_decay=args.ema_decay, checkpoint_every=max(1, min(100, args.steps)), keep_checkpoints=1,
+        progress=not args.no_progress)
+    timings = timed_training(work / "train_seconds.json", name, run_dir, train_vla, cfg, run_dir, text)
+    run = load_vla_run(run_dir, text=text)
+    entry: dict[str, Any] = {"run": str(run_dir), "steps": run.step, "train_seconds": timings.get(name)}
+    for g, tasks in eval_groups.items():
+        if not tasks or (g != "adaptation" and not zero_shot(method)):
+            entry[g] = None
+            continue
+        ev = evaluate(run_dir, g, tasks, args, work, run, envs)
+        entry[g] = ev["mean_success"]
+        entry[f"{g}_tasks"] = {t: r["success"] for t, r in ev["tasks"].items()}
+        entry[f"{g}_episodes"], derived = episode_outcomes(ev)  # the intervals' units
+        if derived:
+            entry["episodes_derived"] = True  # rate x episodes: no per-episode outcomes
+    return entry
+
+
 # ---------------------------------------------------------------------------------------------- the benchmark
 
 
@@ -269,6 +327,7 @@ def run(args) -> int:
     work, docs = Path(args.work), Path(args.docs)
     methods = parse_choices(args.methods, METHODS, "--methods", required=True)
     shots = parse_int_list(args.shots, "--shots")
+    plan = jobs(args.only, methods, shots, args.seeds)
     # ---- SPLIT
     groups = task_groups(args)
     overrides = parse_overrides(args.policy_overrides, methods, args.obs)
@@ -313,54 +372,46 @@ def run(args) -> int:
         eval_groups = {"adaptation": groups["adaptation"], "unseen": groups["unseen"], "source": groups["forgetting"]}
         # ---- EVAL of the source VLA (the reference: no adaptation)
         for g, tasks in eval_groups.items():
-            if tasks:
+            if tasks and (args.only is None or "source" in (i.strip() for i in args.only.split(","))):
                 ev = evaluate(source_run, g, tasks, args, work, source, envs)
                 results["source"][g] = ev["mean_success"]
                 results["source"][f"{g}_episodes"], _ = episode_outcomes(ev)
                 results["source"][f"{g}_ci"] = interval(episode_sample([results["source"]], g), ev["mean_success"])
         # ---- ADAPT + EVAL
-        for method in methods:
+        for method, k, seed in plan:
             res = results.setdefault(method, {"runs": {}})
-            for k in shots:
-                for seed in range(args.seeds):
-                    name = f"{method}_k{k}_s{seed}"
-                    run_dir = work / "runs" / name
-                    start = ({"policy": "monolithic", "init_from": str(source_run), "lr": args.full_ft_lr}
-                             if method == FULL_FT else {"policy": method, "pretrained": str(source_run), "lr": args.lr})
-                    cfg = VLATrainConfig.preset_config(
-                        "cpu", data=str(target), **start,
-                        policy_overrides=overrides[method], episodes_per_task=k, seed=seed, steps=args.steps,
-                        batch_size=args.batch_size, warmup_steps=min(50, max(1, args.steps // 10)),
-                        ema_decay=args.ema_decay,
-                        checkpoint_every=max(1, min(100, args.steps)), keep_checkpoints=1,
-                        progress=not args.no_progress)
-                    timings = timed_training(timings_path, name, run_dir, train_vla, cfg, run_dir, text)
-                    run = load_vla_run(run_dir, text=text)
-                    entry: dict[str, Any] = {"run": str(run_dir), "steps": run.step, "train_seconds": timings.get(name)}
-                    for g, tasks in eval_groups.items():
-                        if not tasks or (g != "adaptation" and not zero_shot(method)):
-                            entry[g] = None
-                            continue
-                        ev = evaluate(run_dir, g, tasks, args, work, run, envs)
-                        entry[g] = ev["mean_success"]
-                        entry[f"{g}_tasks"] = {t: r["success"] for t, r in ev["tasks"].items()}
-                        entry[f"{g}_episodes"], derived = episode_outcomes(ev)  # the intervals' units
-                        if derived:
-                            entry["episodes_derived"] = True  # rate x episodes: no per-episode outcomes
-                    res["runs"][name] = entry
-                    if "cost" not in res:
-                        res["cost"] = cost(run.policy, len(groups["adaptation"]))
-                    print(f"[bench] {name}: adaptation {entry['adaptation']:.2f}, unseen "
-                          f"{_fmt(entry['unseen'])}, source {_fmt(entry['source'])}")
-            for k in shots:
-                runs = [r for n, r in res["runs"].items() if f"_k{k}_" in n]
-                res[f"k{k}"] = {g: _mean([r[g] for r in runs]) for g in GROUPS}
-                res[f"k{k}"]["adaptation_std"] = float(np.std([r["adaptation"] for r in runs]))
-                for g in GROUPS:  # 95 % intervals: a bootstrap over the K's seeds and the episodes of each task
-                    res[f"k{k}"][f"{g}_ci"] = interval(episode_sample(runs, g), res[f"k{k}"][g])
+            name = f"{method}_k{k}_s{seed}"
+            if args.finished_only and not RunDir(work / "runs" / name).is_complete():
+                print(f"[bench] {name}: not finished, left out (--finished-only)")
+                continue
+            entry = adapt_and_evaluate(method, k, seed, args, work, source_run, target, text, eval_groups, envs)
+            res["runs"][name] = entry
+            if "cost" not in res:
+                res["cost"] = cost(load_vla_run(Path(entry["run"]), text=text).policy, len(groups["adaptation"]))
+            print(f"[bench] {name}: adaptation {entry['adaptation']:.2f}, unseen "
+                  f"{_fmt(entry['unseen'])}, source {_fmt(entry['source'])}")
     finally:
         for env in envs.values():
             env.close()
+    if args.only is not None:
+        print("[bench] --only: the jobs are done; an invocation without --only writes the page")
+        return 0
+    methods = [m for m in methods if results.get(m, {}).get("runs")]
+    if not methods:
+        raise BenchSettingsError("--finished-only: no adaptation run is finished in "
+                                 f"{work / 'runs'}; nothing to report")
+    for method in methods:
+        res = results[method]
+        for k in shots:
+            runs = _k_runs(res, k)
+            if not runs:
+                res[f"k{k}"] = None
+                continue
+            res[f"k{k}"] = {g: _mean([r[g] for r in runs]) for g in GROUPS}
+            res[f"k{k}"]["adaptation_std"] = float(np.std([r["adaptation"] for r in runs]))
+            res[f"k{k}"]["seeds"] = len(runs)
+            for g in GROUPS:  # 95 % intervals: a bootstrap over the K's seeds and the episodes of each task
+                res[f"k{k}"][f"{g}_ci"] = interval(episode_sample(runs, g), res[f"k{k}"][g])
     # ---- REPORT
     payload = {
         **bench.stamp(),
@@ -370,6 +421,7 @@ def run(args) -> int:
                      "source_steps": args.source_steps, "source_episodes": args.source_episodes,
                      "image_size": args.image_size, "camera": args.camera, "obs": args.obs, "preset": "cpu",
                      "policy_overrides": overrides, "eval_episodes_per_task": args.eval_episodes,
+                     "side_eval_episodes_per_task": args.side_eval_episodes or args.eval_episodes,
                      "eval_seed": args.eval_seed, "eval_max_steps": args.eval_max_steps, "action_mode": "first"},
         "methods": methods,
         "results": results,
@@ -381,6 +433,29 @@ def run(args) -> int:
     bench.write(payload, json=[f"{name}.json", args.json], plots={f"{name}.png": plot},
                 page=(f"{name}.md", lambda p: markdown(p, args.name)))
     return 0
+
+
+def jobs(only: str | None, methods: list[str], shots: list[int], seeds: int) -> list[tuple[str, int, int]]:
+    """The adaptation jobs (method, K, seed) to run, in order: every method x K x seed, or ``--only``'s (``source``
+    is the source's evaluation, not a job here); an unknown job, or one outside --methods, --shots or --seeds, is
+    refused, naming it."""
+    if only is None:
+        return [(m, k, s) for m in methods for k in shots for s in range(seeds)]
+    out = []
+    for item in (i.strip() for i in only.split(",")):
+        if item == "source":
+            continue
+        method, _, rest = item.rpartition("_k")
+        k, _, seed = rest.partition("_s")
+        if method not in methods or not k.isdigit() or int(k) not in shots or not seed.isdigit() \
+                or int(seed) >= seeds:
+            raise ValueError(f"--only: {item!r} is not a job of this invocation (expected 'source' or "
+                             f"<method>_k<K>_s<seed> with a method of --methods {','.join(methods)}, K of --shots "
+                             f"{','.join(map(str, shots))} and seed < --seeds {seeds})")
+        out.append((method, int(k), int(seed)))
+    if not out and "source" not in only.split(","):
+        raise ValueError("--only: no job given")
+    return out
 
 
 def _mean(values: list[float | None]) -> float | None:
@@ -434,17 +509,22 @@ def targets(results: dict, methods: list[str], shots: list[int]) -> dict[str, An
 
     out: dict[str, Any] = {}
     judged: dict[str, Any] = {}
+    def ran(k: int, *ms: str) -> bool:  # every method has a finished run at K
+        return all(results[m].get(f"k{k}") is not None for m in ms)
+
     if "hyperlora" in methods and "mt-lora" in methods:
         for k in (1, 5):
-            if k in shots:
+            if k in shots and ran(k, "hyperlora", "mt-lora"):
                 judged[f"hyperlora_ge_mt_lora_k{k}"] = j = judge(results, "hyperlora", "mt-lora", k)
                 out[f"hyperlora_ge_mt_lora_k{k}"] = j["verdict"] == "met"
     if "hyperlora" in methods and "st-lora" in methods:
         verdicts = []
-        for k in shots:
+        for k in (k for k in shots if ran(k, "hyperlora", "st-lora")):
             judged[f"hyperlora_within_10pct_of_st_lora_k{k}"] = j = judge(results, "hyperlora", "st-lora", k, 0.9)
             verdicts.append(j["verdict"])
-        verdict = all_verdict(verdicts)
+        # a K without runs of both (--finished-only): "every K" can be missed at the others, not met (None)
+        verdict = (all_verdict(verdicts) if verdicts and (len(verdicts) == len(shots) or "missed" in verdicts)
+                   else None)
         judged["hyperlora_within_10pct_of_st_lora_every_k"] = {"verdict": verdict}
         out["hyperlora_within_10pct_of_st_lora_every_k"] = verdict == "met"
         ch, cs = results["hyperlora"]["cost"]["adapter_bytes"], results["st-lora"]["cost"]["adapter_bytes"]
@@ -468,6 +548,8 @@ def markdown(p: dict, name: str = "hyperlora") -> str:
     s, res, methods = p["settings"], p["results"], p["methods"]
     tasks = s["tasks"]
     src = res["source"]
+    side_n = s.get("side_eval_episodes_per_task", s["eval_episodes_per_task"])
+    side = "" if side_n == s["eval_episodes_per_task"] else f" ({side_n} episode(s) per task for these two groups)"
     obs = ("the simulator's 39-D state instead of the camera frame" if s.get("obs") == "state" else
            f"{s['image_size']} px {s['camera']} camera frame") + " + proprio"
     lines = [
@@ -483,20 +565,22 @@ def markdown(p: dict, name: str = "hyperlora") -> str:
         f"HyperLoRA's hypernetwork) and the action head are trained. Evaluation: new layouts (MT1 seed "
         f"{s['eval_seed']}), {s['eval_episodes_per_task']} episode(s) per task, at most {s['eval_max_steps']} steps, "
         f"first action of each chunk; {len(tasks['unseen'])} unseen tasks zero-shot, the first "
-        f"{len(tasks['forgetting'])} source tasks for forgetting. Mean success over tasks, then "
+        f"{len(tasks['forgetting'])} source tasks for forgetting{side}. Mean success over tasks, then "
         f"seeds; ± is the std over seeds ({STD_NOTE})."
         + (f" {INTERVAL_NOTE}." if p.get("intervals") else "")
         + (" With 1 episode per task an interval holds the spread over seeds alone." if p.get("intervals") and
            s["eval_episodes_per_task"] == 1 else ""), "",
-        "| method | K | " + " | ".join(GROUP_LABELS[g] for g in GROUPS) + " |",
-        "| --- | ---: | " + " | ".join("---:" for _ in GROUPS) + " |",
-        f"| {label('source')} | 0 | " + " | ".join(_cell(src, g) for g in GROUPS) + " |",
+        "| method | K | " + " | ".join(GROUP_LABELS[g] for g in GROUPS) + " | seeds |",
+        "| --- | ---: | " + " | ".join("---:" for _ in GROUPS) + " | ---: |",
+        f"| {label('source')} | 0 | " + " | ".join(_cell(src, g) for g in GROUPS) + " | – |",
     ]
     for m in methods:
         for k in s["shots"]:
             r = res[m][f"k{k}"]
+            if r is None:  # --finished-only: no finished run at this K
+                continue
             lines.append(f"| {label(m)} | {k} | {_cell(r, 'adaptation')} ± {r['adaptation_std']:.2f} | "
-                         f"{_cell(r, 'unseen')} | {_cell(r, 'source')} |")
+                         f"{_cell(r, 'unseen')} | {_cell(r, 'source')} | {r.get('seeds', s['seeds'])} |")
     mem_tasks = list(res[methods[0]]["cost"]["adapter_bytes"])
     lines += ["", "| method | rank | trainable params | adapter params per task | " +
               " | ".join(f"adapter memory, T = {t}" for t in mem_tasks) + " |",
@@ -551,7 +635,7 @@ def plot(p: dict, path: Path) -> None:
     for i, g in enumerate(GROUPS):
         ax = fig.add_subplot(1, 3, i + 1)
         for m in p["methods"]:
-            ys = [res[m][f"k{k}"][g] for k in s["shots"]]
+            ys = [(res[m][f"k{k}"] or {}).get(g) for k in s["shots"]]
             if all(y is None for y in ys):
                 continue
             ax.plot(s["shots"], [np.nan if y is None else y for y in ys], marker="o", label=label(m))
