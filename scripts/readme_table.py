@@ -148,19 +148,27 @@ def rows() -> list[tuple[str, str, str, str, str]]:
             _link(name.replace(".json", ".md"), name),
         ))
 
-    for name, obs in (("hyperlora_state.json", "simulator state"), ("hyperlora.json", "64 px images")):
+    for name, obs in (("hyperlora_state.json", "simulator state"), ("hyperlora.json", "64 px images"),
+                      ("hyperlora_pretrained.json", "64 px images, pretrained frozen encoder")):
+        if name == "hyperlora_pretrained.json" and not (RESULTS / name).exists():
+            continue
         hl = _load(name)
         r = hl["results"]
         ks = ("k1", "k5", "k10")
         first = next(iter(r["hyperlora"]["runs"].values()))
         n_tasks, n_seeds = len(first["adaptation_tasks"]), hl["settings"]["seeds"]
-        fig = "/".join(f"{r['hyperlora'][k]['adaptation']:.2f}" for k in ks)
-        peers = "; ".join(f"{m} " + "/".join(f"{r[m][k]['adaptation']:.2f}" for k in ks)
-                          for m in ("mt-lora", "st-lora"))
+
+        def by_k(m: str) -> str:  # K = 1/5/10, "–" for a K without a finished run (bench --finished-only)
+            return "/".join("–" if r[m].get(k) is None else f"{r[m][k]['adaptation']:.2f}" for k in ks)
+
+        seeds = {r[m][k].get("seeds", n_seeds) for m in hl["methods"] for k in ks if r.get(m, {}).get(k)}
+        n_seeds_text = f"{n_seeds} seeds" if seeds == {n_seeds} else f"{min(seeds)}-{max(seeds)} seeds by row"
+        peers = "; ".join(f"{m} {by_k(m)}" for m in ("mt-lora", "st-lora", "full-ft") if m in hl["methods"])
         out.append((
-            "HyperLoRA", f"success on {n_tasks} adaptation tasks at K = 1/5/10 demos, {obs}, {n_seeds} seeds "
+            "HyperLoRA", f"success on {n_tasks} adaptation tasks at K = 1/5/10 demos, {obs}, {n_seeds_text} "
             f"(source policy {r['source']['adaptation']:.2f})",
-            fig, f"{peers}; thesis (LIBERO-90 train, K = 1/5/10): HyperLoRA 30/42/49 % vs MT-LoRA 21/24/31 %",
+            by_k("hyperlora"), f"{peers}; thesis (LIBERO-90 train, K = 1/5/10): HyperLoRA 30/42/49 % vs MT-LoRA "
+            "21/24/31 %",
             _link(name.replace(".json", ".md"), name),
         ))
     return out
