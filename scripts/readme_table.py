@@ -158,8 +158,8 @@ def rows() -> list[tuple[str, str, str, str, str]]:
         first = next(iter(r["hyperlora"]["runs"].values()))
         n_tasks, n_seeds = len(first["adaptation_tasks"]), hl["settings"]["seeds"]
 
-        def by_k(m: str) -> str:  # K = 1/5/10, "–" for a K without a finished run (bench --finished-only)
-            return "/".join("–" if r[m].get(k) is None else f"{r[m][k]['adaptation']:.2f}" for k in ks)
+        def by_k(m: str, r: dict = r) -> str:  # K = 1/5/10, "–" for a K without a finished run (--finished-only)
+            return "/".join("–" if r[m].get(k) is None else f"{r[m][k]['adaptation']:.2f}" for k in ("k1", "k5", "k10"))
 
         seeds = {r[m][k].get("seeds", n_seeds) for m in hl["methods"] for k in ks if r.get(m, {}).get(k)}
         n_seeds_text = f"{n_seeds} seeds" if seeds == {n_seeds} else f"{min(seeds)}-{max(seeds)} seeds by row"
