@@ -282,11 +282,11 @@ def cost(policy, n_adaptation: int) -> dict[str, Any]:
 
 
 def adapt_and_evaluate(method: str, k: int, seed: int, args, work: Path, source_run: Path, target: Path, text,
-                       eval_groups: dict[str, tuple[str, ...]], envs: dict) -> dict[str, Any]:
+                       eval_groups: dict[str, tuple[str, ...]], envs: dict) -> tuple[dict[str, Any], Any]:
     """One ADAPT + EVAL job: run WORK/runs/<method>_k<K>_s<seed> trained (or reused / resumed) from ``source_run`` on
     K demonstrations per task of ``target``, then evaluated on every group it can act on (cached). Returns its
-    entry: {run, steps, train_seconds, <group>, <group>_tasks, <group>_episodes}; a group it has no adapter for:
-    None."""
+    entry: {run, steps, train_seconds, <group>, <group>_tasks, <group>_episodes} (a group it has no adapter for:
+    None) and the loaded run."""
     from hyperpolicy.vla.train import VLATrainConfig, load_vla_run
 
     name = f"{method}_k{k}_s{seed}"
@@ -312,7 +312,7 @@ def adapt_and_evaluate(method: str, k: int, seed: int, args, work: Path, source_
         entry[f"{g}_episodes"], derived = episode_outcomes(ev)  # the intervals' units
         if derived:
             entry["episodes_derived"] = True  # rate x episodes: no per-episode outcomes
-    return entry
+    return entry, run
 
 
 # ---------------------------------------------------------------------------------------------- the benchmark
@@ -384,10 +384,10 @@ def run(args) -> int:
             if args.finished_only and not RunDir(work / "runs" / name).is_complete():
                 print(f"[bench] {name}: not finished, left out (--finished-only)")
                 continue
-            entry = adapt_and_evaluate(method, k, seed, args, work, source_run, target, text, eval_groups, envs)
+            entry, run = adapt_and_evaluate(method, k, seed, args, work, source_run, target, text, eval_groups, envs)
             res["runs"][name] = entry
             if "cost" not in res:
-                res["cost"] = cost(load_vla_run(Path(entry["run"]), text=text).policy, len(groups["adaptation"]))
+                res["cost"] = cost(run.policy, len(groups["adaptation"]))
             print(f"[bench] {name}: adaptation {entry['adaptation']:.2f}, unseen "
                   f"{_fmt(entry['unseen'])}, source {_fmt(entry['source'])}")
     finally:
